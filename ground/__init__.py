@@ -1,0 +1,1 @@
+"""Ground infrastructure: broadcaster, admission and monitor."""

@@ -1,0 +1,1 @@
+"""Onboard executor: flies a link's control protocol beside an autopilot."""

@@ -1,0 +1,5 @@
+import sys
+
+from skylane.cli import main
+
+sys.exit(main())
