@@ -1,0 +1,195 @@
+"""Executor latency: telemetry received -> setpoint sent, for 1 and 100 executors in one process.
+
+Each executor is a full :class:`onboard.runner.Runner` on its own UDP socket (Zenoh off) and
+flies the paper's link through the ArduCopter adapter; a minimal stand-in autopilot per
+executor streams HEARTBEAT and GLOBAL_POSITION_INT at 20 Hz over 127.0.0.1. The latency is
+measured from the moment GLOBAL_POSITION_INT is decoded to the moment the setpoint has been
+handed to the socket (so it includes waiting for the event loop behind the other executors).
+The pure ``step`` without I/O is timed in the same run as the baseline.
+
+Usage: ``.venv/bin/python benchmarks/executor.py [--seconds 5] [--counts 1,100]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import logging
+import multiprocessing
+import socket
+import statistics
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from onboard.executor import ExecutorConfig, initial_state, step
+from onboard.runner import Runner, RunnerConfig, start
+from onboard.types import AutopilotKind, AutopilotStatus, Inputs, OwnTelemetry, ProtocolOffer
+from protocols import load_link
+from protocols.frames import link_to_geodetic
+
+ROOT = Path(__file__).resolve().parents[1]
+LINK_FILE = ROOT / "examples" / "paper-link.json"
+
+
+class StandIn:
+    """Streams a copter's HEARTBEAT (GUIDED, armed) and position to one executor port."""
+
+    def __init__(self, sysid: int, lat: float, lon: float, alt: float) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.setblocking(False)
+        self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1)
+        self.lat, self.lon, self.alt = lat, lon, alt
+        self.peer: tuple[str, int] | None = None
+
+    def send(self, heartbeat: bool) -> None:
+        with contextlib.suppress(BlockingIOError):
+            while True:
+                self.sock.recv(65536)  # drain what the executor sent
+        if self.peer is None:
+            return
+        m = self.mav
+        if heartbeat:
+            base = mavlink.MAV_MODE_FLAG_SAFETY_ARMED | mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            msg = m.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, 3, base, 4, 4)
+            self.sock.sendto(bytes(msg.pack(m)), self.peer)
+        msg = m.global_position_int_encode(
+            0, round(self.lat * 1e7), round(self.lon * 1e7), round(self.alt * 1e3), 0,
+            0, 1000, 0, 65535,
+        )  # fmt: skip
+        self.sock.sendto(bytes(msg.pack(m)), self.peer)
+
+
+def _free_udp_ports(count: int) -> list[int]:
+    """Distinct free ports (all held open until every one is chosen)."""
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(count)]
+    try:
+        for s in socks:
+            s.bind(("127.0.0.1", 0))
+        return [int(s.getsockname()[1]) for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
+def pure_step_s(samples: int = 2000) -> list[float]:
+    """Time of the pure step alone (FOLLOWING, no neighbours), seconds per call."""
+    link = load_link(LINK_FILE)
+    cfg = ExecutorConfig("bench", link.network, AutopilotKind.ARDUCOPTER, route=("L1",))
+    lat, lon, alt = link_to_geodetic(np.array([[100.0, 0.0, 0.0]]), link)
+    offer = ProtocolOffer(0.0, str(LINK_FILE), link.document)
+    t0 = 1.0e9
+    tel = OwnTelemetry(t0, float(lat[0]), float(lon[0]), float(alt[0]), (0.0, 10.0, 0.0))
+    status = AutopilotStatus(t0, "GUIDED", True)
+    state, _ = step(initial_state(cfg), Inputs(tel, status, protocols=(offer,)), t0, cfg)
+    out = []
+    for i in range(samples):
+        now = t0 + 0.05 * i
+        tel_i = OwnTelemetry(now, tel.lat_deg, tel.lon_deg, tel.alt_m, tel.vel_ned_mps)
+        inputs = Inputs(tel_i, AutopilotStatus(now, "GUIDED", True))
+        start_s = time.perf_counter()
+        state, _ = step(state, inputs, now, cfg)
+        out.append(time.perf_counter() - start_s)
+    return out
+
+
+def _stream_process(
+    ports: list[int], positions: list[tuple[float, float, float]], stop: Any
+) -> None:
+    """The stand-in autopilots, in their own process (as real autopilots are): 20 Hz each,
+    spread evenly over the period."""
+    stand_ins = [StandIn(i + 1, *pos) for i, pos in enumerate(positions)]
+    for s, port in zip(stand_ins, ports, strict=True):
+        s.peer = ("127.0.0.1", port)
+    period = 0.05
+    start_s = time.monotonic()
+    tick = 0
+    while not stop.is_set():
+        for k, s in enumerate(stand_ins):
+            due = start_s + tick * period + period * k / len(stand_ins)
+            delay = due - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            s.send(heartbeat=tick % 20 == 0)
+        tick += 1
+    for s in stand_ins:
+        s.sock.close()
+
+
+async def run_executors(count: int, seconds: float) -> list[float]:
+    link = load_link(LINK_FILE)
+    lat, lon, alt = link_to_geodetic(
+        np.column_stack([np.linspace(50, 950, count), np.zeros(count), np.zeros(count)]), link
+    )
+    positions = [(float(lat[i]), float(lon[i]), float(alt[i])) for i in range(count)]
+    ports = _free_udp_ports(count)
+    ctx = multiprocessing.get_context("fork")  # the child only sends UDP; no threads here
+    proc_stop = ctx.Event()
+    proc = ctx.Process(target=_stream_process, args=(ports, positions, proc_stop), daemon=True)
+    proc.start()
+    stop = asyncio.Event()
+    latencies: list[float] = []
+    runners: list[Runner] = []
+    try:
+        async with contextlib.AsyncExitStack() as stack, asyncio.TaskGroup() as tg:
+            for i, port in enumerate(ports):
+                cfg = RunnerConfig(
+                    mavlink=f"udpin://127.0.0.1:{port}",
+                    vehicle=f"v{i}",
+                    network=link.network,
+                    route=("L1",),
+                    zenoh=False,
+                    protocol_files=(str(LINK_FILE),),
+                    autopilot=AutopilotKind.ARDUCOPTER,
+                    heartbeat_timeout_s=30.0,
+                )
+                runner = await start(cfg, stack)
+                runners.append(runner)
+                tg.create_task(runner.run(stop))
+            await asyncio.sleep(1.0)  # warm-up: engagement, first steps
+            for r in runners:
+                r.latencies_s.clear()
+            await asyncio.sleep(seconds)
+            stop.set()
+    finally:
+        proc_stop.set()
+        proc.join(5)
+    for r in runners:
+        latencies += list(r.latencies_s)
+    return latencies
+
+
+def _pct(values: list[float], q: float) -> float:
+    return float(np.percentile(np.array(values), q))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=5.0)
+    parser.add_argument("--counts", default="1,100")
+    args = parser.parse_args()
+    logging.basicConfig(level=logging.ERROR)
+    base = pure_step_s()
+    b50, b99 = _pct(base, 50), _pct(base, 99)
+    print(f"pure step (no I/O): p50 {b50 * 1e3:.3f} ms  p99 {b99 * 1e3:.3f} ms  (baseline)")
+    for count in (int(c) for c in args.counts.split(",")):
+        lat = asyncio.run(run_executors(count, args.seconds))
+        if not lat:
+            print(f"{count:4d} executors: no setpoints sent")
+            continue
+        p50, p99 = _pct(lat, 50), _pct(lat, 99)
+        print(
+            f"{count:4d} executors: {len(lat)} setpoints, telemetry->setpoint p50 "
+            f"{p50 * 1e3:.3f} ms ({p50 / b50:.1f}x baseline)  p99 {p99 * 1e3:.3f} ms "
+            f"({p99 / b99:.1f}x)  mean {statistics.fmean(lat) * 1e3:.3f} ms  "
+            f"goal p99 < 2 ms: {'met' if p99 < 2e-3 else 'NOT met'}"
+        )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,213 @@
+"""What the ground broadcasts: every link's protocol document and every vehicle's route.
+
+Pure bookkeeping, no transport: it holds the current version of each link, turns a link into
+the bytes to publish (:func:`protocol_bytes`, the one place where signing will slot in), and
+produces ``(key, payload)`` publications for ``zenoh_io`` to put. Versions only go up: a
+swapped or reloaded link that changed gets ``max(its own version, current + 1)``.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import replace
+from typing import Any
+
+from protocols import Link, Network, Problem, ProtocolRejected, link_to_document, parse_link
+from protocols.geometry import junction_problems
+
+from . import keys
+from .network import route_document, route_problems
+
+Publication = tuple[str, bytes]
+
+
+def protocol_bytes(link: Link) -> bytes:
+    """The payload published for ``link``: its ``skylane.link/1`` document, canonical JSON.
+
+    Keys sorted, no whitespace, so the bytes are a function of the link alone; a signed
+    envelope (design.md section 3) will wrap exactly these bytes.
+    """
+    doc = link_to_document(link)
+    return json.dumps(doc, sort_keys=True, separators=(",", ":"), allow_nan=False).encode()
+
+
+def _comparable(link: Link) -> dict[str, Any]:
+    doc = link_to_document(link)
+    doc.pop("version")
+    return doc
+
+
+class Broadcaster:
+    """Current protocols and routes of one network.
+
+    Parameters
+    ----------
+    network : Network
+        The validated network (its links at their file versions).
+    routes : mapping of vehicle id to link ids, optional
+        Validated routes (:func:`ground.network.parse_routes`).
+    encode : callable, optional
+        Link -> bytes to publish; :func:`protocol_bytes` unless a signer is given.
+    """
+
+    def __init__(
+        self,
+        network: Network,
+        routes: Mapping[str, Sequence[str]] | None = None,
+        *,
+        encode: Callable[[Link], bytes] = protocol_bytes,
+    ) -> None:
+        self._network = network
+        self._links: dict[str, Link] = dict(network.links)
+        self._encode = encode
+        self._payloads: dict[str, bytes] = {lid: encode(lk) for lid, lk in self._links.items()}
+        self._routes: dict[str, tuple[tuple[str, ...], int]] = {}
+        for vehicle, links in (routes or {}).items():
+            self.set_route(vehicle, links)
+
+    @property
+    def name(self) -> str:
+        """Network name (the ``<net>`` of every key)."""
+        return self._network.name
+
+    @property
+    def links(self) -> dict[str, Link]:
+        """Current link of each id (a copy)."""
+        return dict(self._links)
+
+    @property
+    def network(self) -> Network:
+        """The current links as a :class:`Network`."""
+        return Network(name=self.name, links=dict(self._links), document=self._network.document)
+
+    @property
+    def routes(self) -> dict[str, tuple[str, ...]]:
+        return {v: links for v, (links, _) in self._routes.items()}
+
+    # -- publications -------------------------------------------------------------------
+
+    def protocol_publication(self, link_id: str) -> Publication:
+        """``(key, payload)`` of one link's current protocol."""
+        return keys.protocol_key(self.name, link_id), self._payloads[link_id]
+
+    def protocol_publications(self) -> list[Publication]:
+        """Every link's current protocol, in file order."""
+        return [self.protocol_publication(lid) for lid in self._links]
+
+    def route_publication(self, vehicle: str) -> Publication:
+        links, version = self._routes[vehicle]
+        doc = route_document(self.name, vehicle, links, version)
+        return keys.route_key(self.name, vehicle), json.dumps(doc, separators=(",", ":")).encode()
+
+    def route_publications(self) -> list[Publication]:
+        return [self.route_publication(v) for v in self._routes]
+
+    # -- changes ------------------------------------------------------------------------
+
+    def set_route(self, vehicle: str, links: Sequence[str]) -> Publication:
+        """Assign (or change) a vehicle's route; returns the publication to put.
+
+        Raises
+        ------
+        ProtocolRejected
+            If a link is unknown or a hand-over is not a junction of the network.
+        """
+        problems = route_problems(vehicle, links, self.network)
+        if problems:
+            raise ProtocolRejected(problems, f"route {vehicle}")
+        _, version = self._routes.get(vehicle, ((), 0))
+        self._routes[vehicle] = (tuple(links), version + 1)
+        return self.route_publication(vehicle)
+
+    def swap(self, doc: Mapping[str, Any], source: str = "swap") -> Link:
+        """Replace one link's protocol by ``doc``; returns the link as now published.
+
+        The document must name this network and an existing link, pass every check of
+        :func:`protocols.parse_link`, and keep every junction with its neighbours non-empty.
+        Its version is raised to ``current + 1`` if it is not already higher.
+
+        Raises
+        ------
+        ProtocolRejected
+            With every problem found; nothing changes then.
+        """
+        link = parse_link(doc, source)
+        problems: list[Problem] = []
+        if link.network != self.name:
+            problems.append(
+                Problem("network", f"is {link.network!r}; this ground serves {self.name!r}")
+            )
+        current = self._links.get(link.link_id)
+        if current is None:
+            known = ", ".join(self._links)
+            problems.append(Problem("link", f"unknown link {link.link_id!r} (known: {known})"))
+        if problems:
+            raise ProtocolRejected(problems, source)
+        assert current is not None
+        problems += self._junction_problems(link)
+        if problems:
+            raise ProtocolRejected(problems, source)
+        if link.version <= current.version:
+            new_doc = dict(link.document) or link_to_document(link)
+            new_doc["version"] = current.version + 1
+            link = replace(link, version=current.version + 1, document=new_doc)
+        self._install(link)
+        return link
+
+    def reload(self, network: Network) -> list[str]:
+        """Adopt an edited network file; returns the ids whose protocol changed (or appeared).
+
+        Unchanged links keep their current version (even if they were swapped); changed
+        ones get ``max(file version, current + 1)``; links gone from the file are dropped.
+
+        Raises
+        ------
+        ProtocolRejected
+            If the file names another network (a ground serves one network).
+        """
+        if network.name != self.name:
+            raise ProtocolRejected(
+                [Problem("network", f"is {network.name!r}; this ground serves {self.name!r}")],
+                "reload",
+            )
+        changed: list[str] = []
+        links: dict[str, Link] = {}
+        for lid, link in network.links.items():
+            current = self._links.get(lid)
+            if current is not None and _comparable(current) == _comparable(link):
+                links[lid] = current
+                continue
+            if current is not None and link.version <= current.version:
+                doc = dict(link.document) or link_to_document(link)
+                doc["version"] = current.version + 1
+                link = replace(link, version=current.version + 1, document=doc)
+            links[lid] = link
+            changed.append(lid)
+        self._network = network
+        self._links = links
+        self._payloads = {lid: self._payloads[lid] for lid in links if lid not in changed}
+        for lid in changed:
+            self._payloads[lid] = self._encode(links[lid])
+        self._payloads = {lid: self._payloads[lid] for lid in links}
+        return changed
+
+    def _install(self, link: Link) -> None:
+        self._links[link.link_id] = link
+        self._payloads[link.link_id] = self._encode(link)
+
+    def _junction_problems(self, link: Link) -> list[Problem]:
+        problems: list[Problem] = []
+        for j, nxt in enumerate(link.next_links):
+            if nxt not in self._links or nxt == link.link_id:
+                problems.append(
+                    Problem(f"next[{j}]", f"unknown link {nxt!r} (not in this network)")
+                )
+            else:
+                problems += [
+                    Problem(f"next[{j}]", r) for r in junction_problems(link, self._links[nxt])
+                ]
+        for up in self._links.values():
+            if up.link_id != link.link_id and link.link_id in up.next_links:
+                problems += [Problem("", r) for r in junction_problems(up, link)]
+        return problems

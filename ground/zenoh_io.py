@@ -1,0 +1,236 @@
+"""Zenoh at the edge of the ground station: sessions, queryables, subscriptions, puts.
+
+Keys (design.md section 4, plus the operator's channel under ``ground/``):
+
+* ``skylane/<net>/link/<id>/protocol`` - put at start and on every new version; a queryable
+  on ``link/*/protocol`` answers late joiners with every matching current protocol.
+* ``skylane/<net>/route/<vehicle>`` - ``skylane.route/1`` objects, put and queryable.
+* ``skylane/<net>/vehicle/*/state`` - subscribed (``skylane.state/1``, docs/wire.md).
+* ``skylane/<net>/admission/<link>`` - queryable; the query payload is the JSON request of
+  :func:`ground.admission.parse_request`, the reply ``{"granted", "slot_unix_s", "reason",
+  ...}``.
+* ``skylane/<net>/alert/<kind>/<vehicle>`` - put, ``skylane.alert/1``.
+* ``skylane/<net>/ground/swap/<link>`` - queryable; payload a link document, reply
+  ``{"ok": true, "version": n}`` or ``{"ok": false, "problems": [...]}``.
+* ``skylane/<net>/ground/route/<vehicle>`` - queryable; payload ``{"links": [...]}``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import threading
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import zenoh
+
+from . import keys
+from .broadcaster import Publication
+from .station import GroundStation
+
+log = logging.getLogger(__name__)
+
+
+class EndpointError(ValueError):
+    """A Zenoh endpoint that cannot be used (malformed, or the address cannot be bound)."""
+
+
+def make_config(listen: Sequence[str] = (), connect: Sequence[str] = ()) -> zenoh.Config:
+    """A peer configuration with multicast scouting off and explicit endpoints."""
+    config = zenoh.Config()
+    config.insert_json5("mode", '"peer"')
+    config.insert_json5("scouting/multicast/enabled", "false")
+    for key, endpoints in (("listen/endpoints", listen), ("connect/endpoints", connect)):
+        for ep in endpoints:
+            if "/" not in ep or not ep.split("/", 1)[1]:
+                raise EndpointError(
+                    f"bad Zenoh endpoint {ep!r}: expected PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447"
+                )
+        if endpoints:
+            try:
+                config.insert_json5(key, json.dumps(list(endpoints)))
+            except zenoh.ZError as exc:
+                raise EndpointError(
+                    f"bad Zenoh endpoint in {list(endpoints)}: {_short(exc)}"
+                ) from None
+    return config
+
+
+def _short(exc: BaseException) -> str:
+    """Zenoh's message without its Rust source location."""
+    text = str(exc)
+    if 'msg: "' in text:
+        text = text.split('msg: "', 1)[1].split('"', 1)[0]
+    return text.split(" at /")[0].strip()
+
+
+def open_session(listen: Sequence[str] = (), connect: Sequence[str] = ()) -> zenoh.Session:
+    """Open a Zenoh peer session; one :class:`EndpointError` line if an endpoint is bad."""
+    config = make_config(listen, connect)
+    try:
+        return zenoh.open(config)
+    except zenoh.ZError as exc:
+        eps = ", ".join([*listen, *connect])
+        raise EndpointError(
+            f"cannot open Zenoh on {eps or 'the default endpoints'}: {_short(exc)}"
+        ) from None
+
+
+class GroundNode:
+    """Wires a :class:`GroundStation` to a Zenoh session (a context manager).
+
+    Entering it declares every queryable and the state subscriber and puts the current
+    protocols and routes; leaving undeclares them (the session stays the caller's).
+    """
+
+    def __init__(self, station: GroundStation, session: zenoh.Session) -> None:
+        self.station = station
+        self.session = session
+        self._entities: list[Any] = []
+
+    def __enter__(self) -> GroundNode:
+        net = self.station.name
+        s = self.session
+        self._entities = [
+            s.declare_queryable(keys.protocols_selector(net), self._on_protocol_query),
+            s.declare_queryable(keys.routes_selector(net), self._on_route_query),
+            s.declare_queryable(keys.admissions_selector(net), self._on_admission),
+            s.declare_queryable(keys.swaps_selector(net), self._on_swap),
+            s.declare_queryable(keys.route_commands_selector(net), self._on_route_command),
+            s.declare_subscriber(keys.states_selector(net), self._on_state),
+        ]
+        self.publish(self.station.protocol_publications())
+        self.publish(self.station.route_publications())
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        for entity in reversed(self._entities):
+            with contextlib.suppress(zenoh.ZError):  # the session may be closed first
+                entity.undeclare()
+        self._entities = []
+
+    def publish(self, publications: Sequence[Publication]) -> None:
+        for key, payload in publications:
+            self.session.put(key, payload, encoding="application/json")
+
+    def step(self) -> None:
+        """One monitor tick: compute and put the alerts."""
+        self.publish(self.station.tick())
+
+    def run(
+        self,
+        stop: threading.Event,
+        period_s: float = 0.1,
+        on_tick: Callable[[], None] | None = None,
+    ) -> None:
+        """Tick every ``period_s`` until ``stop`` is set."""
+        while not stop.wait(period_s):
+            self.step()
+            if on_tick is not None:
+                on_tick()
+
+    # -- callbacks (Zenoh threads) --------------------------------------------------------
+
+    @staticmethod
+    def _reply_matching(query: zenoh.Query, publications: Sequence[Publication]) -> None:
+        for key, payload in publications:
+            if zenoh.KeyExpr(key).intersects(query.key_expr):
+                query.reply(key, payload, encoding="application/json")
+
+    def _guard(self, what: str, fn: Callable[[], None]) -> None:
+        try:
+            fn()
+        except Exception:  # a callback must never take the ground down
+            log.exception("error while handling %s", what)
+
+    def _on_protocol_query(self, query: zenoh.Query) -> None:
+        self._guard(
+            "a protocol query",
+            lambda: self._reply_matching(query, self.station.protocol_publications()),
+        )
+
+    def _on_route_query(self, query: zenoh.Query) -> None:
+        self._guard(
+            "a route query", lambda: self._reply_matching(query, self.station.route_publications())
+        )
+
+    def _on_admission(self, query: zenoh.Query) -> None:
+        def handle() -> None:
+            key = str(query.key_expr)
+            link_id = keys.last_segment(key, -1)
+            if "*" in link_id or "$" in link_id:
+                query.reply_err(b'{"granted":false,"reason":"ask for one link"}')
+                return
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            reply = self.station.on_admission(link_id, payload)
+            query.reply(
+                keys.admission_key(self.station.name, link_id), reply, encoding="application/json"
+            )
+
+        self._guard("an admission request", handle)
+
+    def _on_swap(self, query: zenoh.Query) -> None:
+        def handle() -> None:
+            link_id = keys.last_segment(str(query.key_expr), -1)
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            reply, pubs = self.station.on_swap(link_id, payload)
+            self.publish(pubs)
+            query.reply(
+                keys.swap_key(self.station.name, link_id), reply, encoding="application/json"
+            )
+
+        self._guard("a swap", handle)
+
+    def _on_route_command(self, query: zenoh.Query) -> None:
+        def handle() -> None:
+            vehicle = keys.last_segment(str(query.key_expr), -1)
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            reply, pubs = self.station.on_route(vehicle, payload)
+            self.publish(pubs)
+            query.reply(
+                keys.route_command_key(self.station.name, vehicle),
+                reply,
+                encoding="application/json",
+            )
+
+        self._guard("a route command", handle)
+
+    def _on_state(self, sample: zenoh.Sample) -> None:
+        self._guard("a state", lambda: self.station.on_state(sample.payload.to_bytes()))
+
+
+def query_json(
+    session: zenoh.Session, key: str, payload: bytes | None = None, timeout_s: float = 2.0
+) -> list[tuple[str, Any]]:
+    """``get`` on ``key`` and decode every ok reply as JSON: [(key, document)]."""
+    out: list[tuple[str, Any]] = []
+    kwargs: dict[str, Any] = {"timeout": timeout_s}
+    if payload is not None:
+        kwargs["payload"] = payload
+    for reply in session.get(key, **kwargs):
+        if reply.ok is None:
+            continue
+        try:
+            out.append((str(reply.ok.key_expr), json.loads(reply.ok.payload.to_bytes())))
+        except ValueError:
+            continue
+    return out
+
+
+def send_swap(
+    session: zenoh.Session, net: str, link_id: str, document: bytes, timeout_s: float = 5.0
+) -> dict[str, Any] | None:
+    """Ask the running ground to swap ``link_id``; its reply, or None if none answered."""
+    replies = query_json(session, keys.swap_key(net, link_id), document, timeout_s)
+    return replies[0][1] if replies else None
+
+
+def send_route(
+    session: zenoh.Session, net: str, vehicle: str, links: Sequence[str], timeout_s: float = 5.0
+) -> dict[str, Any] | None:
+    """Ask the running ground to assign a route; its reply, or None if none answered."""
+    payload = json.dumps({"links": list(links)}).encode()
+    replies = query_json(session, keys.route_command_key(net, vehicle), payload, timeout_s)
+    return replies[0][1] if replies else None

@@ -1,0 +1,279 @@
+"""Autopilot adapters: the executor's :class:`~onboard.types.Guidance` as typed MAVLink commands.
+
+Pure (design.md §5). ``mavlink_io`` packs the returned dataclasses into messages.
+
+======================  ===========  ========================================================
+autopilot               mode         setpoints
+======================  ===========  ========================================================
+ArduPlane               GUIDED       COMMAND_INT GUIDED_CHANGE_SPEED (43000, airspeed),
+                                     _ALTITUDE (43001, AMSL, climb rate), _HEADING (43002,
+                                     course over ground, max lateral accel a = v |omega|)
+ArduCopter              GUIDED       SET_POSITION_TARGET_LOCAL_NED velocity + acceleration
+PX4 multicopter         OFFBOARD     SET_POSITION_TARGET_LOCAL_NED velocity + acceleration
+PX4 fixed-wing          OFFBOARD     SET_POSITION_TARGET_GLOBAL_INT carrot (position ahead on
+                                     the course + velocity); speed through FW_AIRSPD_TRIM
+======================  ===========  ========================================================
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import pymap3d
+
+from onboard.modes import custom_mode, requested_mode
+from onboard.types import AutopilotKind, Guidance, ModeRequest, OwnTelemetry, SpeedEnvelope
+
+MAV_CMD_DO_SET_MODE = 176
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
+MAV_CMD_REQUEST_MESSAGE = 512
+MAV_CMD_GUIDED_CHANGE_SPEED = 43000
+MAV_CMD_GUIDED_CHANGE_ALTITUDE = 43001
+MAV_CMD_GUIDED_CHANGE_HEADING = 43002
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+MAV_FRAME_GLOBAL = 0
+MAV_FRAME_LOCAL_NED = 1
+MAV_FRAME_GLOBAL_INT = 5
+SPEED_TYPE_AIRSPEED = 0
+HEADING_TYPE_COURSE_OVER_GROUND = 0
+MAV_PARAM_TYPE_REAL32 = 9
+
+# POSITION_TARGET_TYPEMASK bits
+IGNORE_POSITION = 1 | 2 | 4
+IGNORE_VELOCITY = 8 | 16 | 32
+IGNORE_ACCEL = 64 | 128 | 256
+FORCE_SET = 512
+IGNORE_YAW = 1024
+IGNORE_YAW_RATE = 2048
+#: velocity + acceleration, no position, no yaw (ArduCopter, PX4 multicopter)
+TYPE_MASK_VEL_ACCEL = IGNORE_POSITION | IGNORE_YAW | IGNORE_YAW_RATE  # 3079
+#: position + velocity, no acceleration, no yaw (PX4 fixed-wing carrot)
+TYPE_MASK_POS_VEL = IGNORE_ACCEL | IGNORE_YAW | IGNORE_YAW_RATE  # 3520
+
+#: commands the executor issues and whose COMMAND_ACK it must check
+EXECUTOR_COMMANDS = frozenset(
+    {
+        MAV_CMD_DO_SET_MODE,
+        MAV_CMD_GUIDED_CHANGE_SPEED,
+        MAV_CMD_GUIDED_CHANGE_ALTITUDE,
+        MAV_CMD_GUIDED_CHANGE_HEADING,
+    }
+)
+
+#: (message id, rate Hz) requested with SET_MESSAGE_INTERVAL
+STREAMS = (
+    (33, 20.0),  # GLOBAL_POSITION_INT
+    (30, 10.0),  # ATTITUDE
+    (74, 10.0),  # VFR_HUD
+    (1, 1.0),  # SYS_STATUS
+)
+
+#: parameters holding the airspeed envelope, in order of preference (min, max)
+ENVELOPE_PARAMS: dict[AutopilotKind, tuple[tuple[str, str], ...]] = {
+    AutopilotKind.ARDUPLANE: (("AIRSPEED_MIN", "AIRSPEED_MAX"), ("ARSPD_FBW_MIN", "ARSPD_FBW_MAX")),
+    AutopilotKind.PX4_FW: (("FW_AIRSPD_MIN", "FW_AIRSPD_MAX"),),
+    AutopilotKind.ARDUCOPTER: (),
+    AutopilotKind.PX4_MC: (),
+}
+
+
+@dataclass(frozen=True)
+class CommandInt:
+    command: int
+    frame: int = MAV_FRAME_GLOBAL
+    param1: float = 0.0
+    param2: float = 0.0
+    param3: float = 0.0
+    param4: float = 0.0
+    x: int = 0
+    y: int = 0
+    z: float = 0.0
+
+
+@dataclass(frozen=True)
+class CommandLong:
+    command: int
+    params: tuple[float, float, float, float, float, float, float] = (0.0,) * 7
+
+
+@dataclass(frozen=True)
+class PositionTargetLocalNed:
+    type_mask: int
+    vel_ned_mps: tuple[float, float, float]
+    accel_ned_mps2: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    pos_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    frame: int = MAV_FRAME_LOCAL_NED
+    yaw_rad: float = 0.0
+    yaw_rate_rps: float = 0.0
+
+
+@dataclass(frozen=True)
+class PositionTargetGlobalInt:
+    type_mask: int
+    lat_int: int  # degE7
+    lon_int: int  # degE7
+    alt_m: float  # AMSL with MAV_FRAME_GLOBAL_INT
+    vel_ned_mps: tuple[float, float, float]
+    accel_ned_mps2: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    frame: int = MAV_FRAME_GLOBAL_INT
+    yaw_rad: float = 0.0
+    yaw_rate_rps: float = 0.0
+
+
+@dataclass(frozen=True)
+class ParamSet:
+    name: str
+    value: float
+    param_type: int = MAV_PARAM_TYPE_REAL32
+
+
+AutopilotCommand = (
+    CommandInt | CommandLong | PositionTargetLocalNed | PositionTargetGlobalInt | ParamSet
+)
+
+
+@dataclass(frozen=True)
+class AdapterMemo:
+    """What the adapter remembers between setpoints (PX4 FW: the last trim airspeed sent)."""
+
+    trim_mps: float | None = None
+    trim_t_s: float = -math.inf
+
+
+@dataclass(frozen=True)
+class Adapter:
+    """Translate guidance for one autopilot kind.
+
+    Parameters
+    ----------
+    kind : AutopilotKind
+    envelope : SpeedEnvelope or None
+        The airframe's airspeed range read from its parameters (fixed-wing); speeds are
+        clamped into it.
+    min_lat_accel_mps2 : float
+        Floor of ArduPlane's max lateral acceleration so that a zero turn rate still lets it
+        hold the course.
+    carrot_s, carrot_min_m : float
+        PX4 fixed-wing: the carrot is max(speed carrot_s, carrot_min_m) ahead on the course.
+    trim_step_mps, trim_interval_s : float
+        PX4 fixed-wing: FW_AIRSPD_TRIM is re-sent when it changes by at least the step, at
+        most once per interval.
+    """
+
+    kind: AutopilotKind
+    envelope: SpeedEnvelope | None = None
+    min_lat_accel_mps2: float = 0.5
+    carrot_s: float = 4.0
+    carrot_min_m: float = 60.0
+    trim_step_mps: float = 0.25
+    trim_interval_s: float = 1.0
+
+    @property
+    def setpoint_period_s(self) -> float:
+        """Least time between setpoints: ArduPlane 10 Hz (three COMMAND_INTs, each ACKed),
+        the velocity and carrot streams 20 Hz (PX4's offboard rule, design.md §5)."""
+        return 0.1 if self.kind is AutopilotKind.ARDUPLANE else 0.05
+
+    @property
+    def engage_mode(self) -> str:
+        return requested_mode(self.kind, ModeRequest.ENGAGE)
+
+    def mode_command(self, request: ModeRequest) -> CommandLong:
+        """MAV_CMD_DO_SET_MODE for an abstract request (custom mode of this autopilot)."""
+        main, sub = custom_mode(self.kind, requested_mode(self.kind, request))
+        flag = float(MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
+        return CommandLong(MAV_CMD_DO_SET_MODE, (flag, float(main), float(sub), 0.0, 0.0, 0.0, 0.0))
+
+    def airspeed_target(self, guidance: Guidance, telemetry: OwnTelemetry | None) -> float:
+        """Ground-speed target to airspeed (adds the measured airspeed - groundspeed), clamped."""
+        speed = guidance.speed_mps
+        if telemetry is not None and telemetry.airspeed_mps is not None:
+            n, e, _ = telemetry.vel_ned_mps
+            speed += telemetry.airspeed_mps - math.hypot(n, e)
+        if self.envelope is not None:
+            speed = min(max(speed, self.envelope.v_min_mps), self.envelope.v_max_mps)
+        return speed
+
+    def setpoints(
+        self, guidance: Guidance, telemetry: OwnTelemetry | None, memo: AdapterMemo
+    ) -> tuple[tuple[AutopilotCommand, ...], AdapterMemo]:
+        """The commands for one step of guidance, and the updated memo."""
+        if self.kind is AutopilotKind.ARDUPLANE:
+            return self._arduplane(guidance, telemetry), memo
+        if self.kind in (AutopilotKind.ARDUCOPTER, AutopilotKind.PX4_MC):
+            target = PositionTargetLocalNed(
+                TYPE_MASK_VEL_ACCEL, guidance.vel_ned_mps, guidance.accel_ned_mps2
+            )
+            return (target,), memo
+        return self._px4_fixed_wing(guidance, telemetry, memo)
+
+    def _arduplane(
+        self, g: Guidance, telemetry: OwnTelemetry | None
+    ) -> tuple[AutopilotCommand, ...]:
+        heading = g.course_deg % 360.0
+        if heading >= 360.0:  # -1e-17 % 360 == 360.0
+            heading = 0.0
+        lat_accel = max(g.speed_mps * abs(g.turn_rate_rps), self.min_lat_accel_mps2)
+        return (
+            CommandInt(
+                MAV_CMD_GUIDED_CHANGE_SPEED,
+                param1=SPEED_TYPE_AIRSPEED,
+                param2=self.airspeed_target(g, telemetry),
+            ),
+            CommandInt(
+                MAV_CMD_GUIDED_CHANGE_ALTITUDE,
+                param3=max(abs(g.climb_mps), 0.1),
+                z=g.alt_m,
+            ),
+            CommandInt(
+                MAV_CMD_GUIDED_CHANGE_HEADING,
+                param1=HEADING_TYPE_COURSE_OVER_GROUND,
+                param2=heading,
+                param3=lat_accel,
+            ),
+        )
+
+    def _px4_fixed_wing(
+        self, g: Guidance, telemetry: OwnTelemetry | None, memo: AdapterMemo
+    ) -> tuple[tuple[AutopilotCommand, ...], AdapterMemo]:
+        distance = max(g.speed_mps * self.carrot_s, self.carrot_min_m)
+        course = math.radians(g.course_deg)
+        east, north = distance * math.sin(course), distance * math.cos(course)
+        lat, lon, _ = pymap3d.enu2geodetic(east, north, 0.0, g.lat_deg, g.lon_deg, 0.0)
+        alt = g.alt_m + g.climb_mps * (distance / max(g.speed_mps, 1.0) - g.lead_s)
+        carrot = PositionTargetGlobalInt(
+            TYPE_MASK_POS_VEL,
+            lat_int=round(float(lat) * 1e7),
+            lon_int=round(float(lon) * 1e7),
+            alt_m=alt,
+            vel_ned_mps=g.vel_ned_mps,
+        )
+        commands: list[AutopilotCommand] = [carrot]
+        trim = self.airspeed_target(g, telemetry)
+        due = g.t_s - memo.trim_t_s >= self.trim_interval_s
+        changed = memo.trim_mps is None or abs(trim - memo.trim_mps) >= self.trim_step_mps
+        if due and changed:
+            commands.append(ParamSet("FW_AIRSPD_TRIM", trim))
+            memo = AdapterMemo(trim, g.t_s)
+        return tuple(commands), memo
+
+
+def envelope_from_params(kind: AutopilotKind, params: Mapping[str, float]) -> SpeedEnvelope | None:
+    """The airspeed envelope from the autopilot's parameters, None when not a fixed-wing or
+    the parameters are missing."""
+    for lo_name, hi_name in ENVELOPE_PARAMS[kind]:
+        if lo_name in params and hi_name in params:
+            lo, hi = float(params[lo_name]), float(params[hi_name])
+            if 0.0 < lo <= hi:
+                return SpeedEnvelope(lo, hi)
+    return None
+
+
+def stream_requests() -> tuple[CommandLong, ...]:
+    """SET_MESSAGE_INTERVAL commands for the telemetry the executor needs."""
+    return tuple(
+        CommandLong(MAV_CMD_SET_MESSAGE_INTERVAL, (float(msg), 1e6 / hz, 0, 0, 0, 0, 0))
+        for msg, hz in STREAMS
+    )

@@ -1,0 +1,220 @@
+"""From own telemetry and neighbours to a :class:`~onboard.types.Guidance`, for one link.
+
+Pure numerics around the protocols package: own state into the link frame
+(:mod:`protocols.frames`, pymap3d underneath), the APF law (:func:`protocols.apf.acceleration_for`),
+the fixed-wing feedback linearisation (:mod:`protocols.kinematics`), back to NED and compass.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from onboard.types import Guidance, OwnTelemetry, SpeedEnvelope
+from protocols.apf import acceleration_for
+from protocols.frames import (
+    geodetic_to_link,
+    heading_deg_from_theta,
+    ned_to_link_vectors,
+)
+from protocols.kinematics import FixedWingLimits, to_fixed_wing
+from protocols.link import FloatArray, Link
+
+
+@dataclass(frozen=True)
+class GuidanceConfig:
+    """How the protocol's acceleration becomes setpoints.
+
+    ``lead_s``: setpoints are the state ``lead_s`` ahead under u (speed v + a lead_s, course
+    theta + omega lead_s, ...), so that the autopilot's own loops deliver about u.
+    ``limits`` are the fixed-wing limits of the kinematics conversion (None for multicopters).
+    The entering law steers toward the link axis at ``enter_lateral_gain_per_s`` and tracks the
+    resulting velocity with ``enter_gain_per_s``.
+    """
+
+    lead_s: float = 1.0
+    fixed_wing: bool = True
+    limits: FixedWingLimits | None = None
+    envelope: SpeedEnvelope | None = None
+    enter_gain_per_s: float = 0.3
+    enter_lateral_gain_per_s: float = 0.05
+    climb_max_mps: float = 5.0
+    sink_max_mps: float = 5.0
+    speed_band_mps: float = 3.0
+
+
+def speed_window(link: Link, envelope: SpeedEnvelope | None) -> tuple[float, float] | str:
+    """[lo, hi] = [v_min, v_max] of the link ∩ the airframe's envelope, or why |v_hat| is outside.
+
+    Returns a reason string (for a refusal) when the intersection cannot fly |v_hat|.
+    """
+    lo, hi = link.v_min_mps, link.v_max_mps
+    if envelope is not None:
+        lo, hi = max(lo, envelope.v_min_mps), min(hi, envelope.v_max_mps)
+    v_hat = link.speed_hat_mps
+    if not lo <= v_hat <= hi:
+        env = (
+            ""
+            if envelope is None
+            else f" ∩ airframe [{envelope.v_min_mps:g}, {envelope.v_max_mps:g}]"
+        )
+        return (
+            f"link {link.link_id} needs |v_hat| = {v_hat:g} m/s but "
+            f"[{link.v_min_mps:g}, {link.v_max_mps:g}]{env} m/s cannot fly it"
+        )
+    return lo, hi
+
+
+#: the NED -> link rotation is cached per (link frame, 0.001 deg cell): the local NED frame turns
+#: by ~1.6e-5 rad across a cell, far below every other error of the loop
+_ROTATION_CELL_DEG = 1e-3
+
+
+_ROTATIONS: dict[tuple[int, int, int], tuple[Link, FloatArray]] = {}
+_ROTATIONS_MAX = 4096
+
+
+def ned_to_link_rotation(telemetry: OwnTelemetry, link: Link) -> FloatArray:
+    """R (3, 3) with ``v_link = v_ned @ R`` at the vehicle (and ``v_ned = v_link @ R.T``).
+
+    From :func:`protocols.frames.ned_to_link_vectors` (the local NED frame turns with
+    position), evaluated once per 0.001 deg cell and link and cached (a pure memo: same
+    inputs, same result), so a step's three vector conversions cost a matrix product each.
+    """
+    key = (id(link), round(telemetry.lat_deg / _ROTATION_CELL_DEG),
+           round(telemetry.lon_deg / _ROTATION_CELL_DEG))  # fmt: skip
+    hit = _ROTATIONS.get(key)
+    if hit is not None and hit[0] is link:  # the link is kept in the entry: ids stay unique
+        return hit[1]
+    rot = np.asarray(
+        ned_to_link_vectors(
+            np.eye(3),
+            link,
+            lat_deg=key[1] * _ROTATION_CELL_DEG,
+            lon_deg=key[2] * _ROTATION_CELL_DEG,
+        ),
+        dtype=np.float64,
+    )
+    rot.setflags(write=False)
+    if len(_ROTATIONS) >= _ROTATIONS_MAX:
+        _ROTATIONS.clear()
+    _ROTATIONS[key] = (link, rot)
+    return rot
+
+
+def own_in_link(telemetry: OwnTelemetry, link: Link) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Own position (m) and velocity (m/s) in ``link``'s frame, each (3,), and the rotation R
+    of :func:`ned_to_link_rotation`."""
+    q = np.asarray(
+        geodetic_to_link(telemetry.lat_deg, telemetry.lon_deg, telemetry.alt_m, link),
+        dtype=np.float64,
+    ).reshape(3)
+    rot = ned_to_link_rotation(telemetry, link)
+    p = np.asarray(telemetry.vel_ned_mps, dtype=np.float64) @ rot
+    return q, p, rot
+
+
+def protocol_acceleration(
+    q_m: FloatArray, p_mps: FloatArray, q_neighbours_m: FloatArray, link: Link
+) -> FloatArray:
+    """The link protocol's u for this vehicle (link frame, m/s^2)."""
+    return np.asarray(acceleration_for(q_m, p_mps, q_neighbours_m, link), dtype=np.float64)
+
+
+def entering_acceleration(
+    q_m: FloatArray, p_mps: FloatArray, link: Link, cfg: GuidanceConfig
+) -> FloatArray:
+    """Steer toward the link axis (through the origin along v_hat) at the link's speed.
+
+    Assumes the link origin lies on the tube's axis, as in every example document.
+    """
+    x_hat = link.v_hat_mps / link.speed_hat_mps
+    lateral = q_m - x_hat * float(x_hat @ q_m)
+    correction = -cfg.enter_lateral_gain_per_s * lateral
+    norm = float(np.linalg.norm(correction))
+    cap = 0.8 * link.speed_hat_mps  # keep the along-link component positive
+    if norm > cap:
+        correction *= cap / norm
+    p_des = link.v_hat_mps + correction
+    result: FloatArray = cfg.enter_gain_per_s * (p_des - p_mps)
+    return result
+
+
+def to_guidance(
+    u_link: FloatArray,
+    telemetry: OwnTelemetry,
+    p_mps: FloatArray,
+    link: Link,
+    window: tuple[float, float],
+    cfg: GuidanceConfig,
+    now_s: float,
+    rot: FloatArray | None = None,
+    *,
+    speed_ref_mps: float | None = None,
+    dt_s: float = 0.0,
+) -> Guidance:
+    """Express the acceleration ``u_link`` as every setpoint form an adapter may use.
+
+    ``rot`` is :func:`ned_to_link_rotation` at the vehicle (computed when not given).
+
+    Fixed-wing speed: an autopilot's speed loop is a lag (tau ~ 2 s), so commanding
+    ``v + a lead`` would realise only ``a lead / tau``. Instead the speed target is a reference
+    integrated with the commanded acceleration, ``ref += a dt`` (``speed_ref_mps`` from the
+    previous step), kept within ``speed_band_mps`` of the measured speed against wind-up, so
+    the speed changes at the protocol's rate whatever the lag."""
+    if rot is None:
+        rot = ned_to_link_rotation(telemetry, link)
+    lead = cfg.lead_s
+    lo, hi = window
+    u_ned = u_link @ rot.T
+    p_cmd = p_mps + u_link * lead
+    speed3 = float(np.linalg.norm(p_cmd))
+    if speed3 > hi:
+        p_cmd = p_cmd * (hi / speed3)
+    v = math.hypot(float(p_mps[0]), float(p_mps[1]))
+    theta = math.atan2(float(p_mps[1]), float(p_mps[0]))
+    if cfg.fixed_wing and cfg.limits is not None:
+        fw = to_fixed_wing(
+            u_link.reshape(1, 3),
+            np.array([max(v, 0.5)]),
+            np.array([theta]),
+            cfg.limits,
+            climb_mps=np.array([float(p_mps[2])]),
+        )
+        accel = float(np.asarray(fw.accel_mps2).reshape(-1)[0])
+        turn_rate = float(np.asarray(fw.turn_rate_rps).reshape(-1)[0])
+        climb_accel = float(np.asarray(fw.climb_accel_mps2).reshape(-1)[0])
+        if speed_ref_mps is None:
+            ref = v + accel * lead
+        else:
+            ref = speed_ref_mps + accel * dt_s
+            ref = min(max(ref, v - cfg.speed_band_mps), v + cfg.speed_band_mps)
+        speed = min(max(ref, lo), hi)
+        theta_cmd = theta + turn_rate * lead
+    else:
+        speed = math.hypot(float(p_cmd[0]), float(p_cmd[1]))
+        theta_cmd = math.atan2(float(p_cmd[1]), float(p_cmd[0]))
+        turn_rate = 0.0
+        climb_accel = float(u_link[2])
+    climb = min(max(float(p_mps[2]) + climb_accel * lead, -cfg.sink_max_mps), cfg.climb_max_mps)
+    if cfg.fixed_wing:
+        # the fixed-wing command is speed + course + climb: make the velocity form agree
+        p_cmd = np.array([speed * math.cos(theta_cmd), speed * math.sin(theta_cmd), climb])
+    vel_ned = p_cmd @ rot.T
+    course = float(np.asarray(heading_deg_from_theta(theta_cmd, link)).reshape(-1)[0]) % 360.0
+    return Guidance(
+        t_s=now_s,
+        link_id=link.link_id,
+        accel_ned_mps2=(float(u_ned[0]), float(u_ned[1]), float(u_ned[2])),
+        vel_ned_mps=(float(vel_ned[0]), float(vel_ned[1]), float(vel_ned[2])),
+        speed_mps=speed,
+        course_deg=course,
+        turn_rate_rps=turn_rate,
+        climb_mps=climb,
+        alt_m=telemetry.alt_m + climb * lead,
+        lat_deg=telemetry.lat_deg,
+        lon_deg=telemetry.lon_deg,
+        lead_s=lead,
+    )

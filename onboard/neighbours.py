@@ -1,0 +1,121 @@
+"""The neighbour table: sightings from ADS-B, relative sensing and Zenoh, fused by id and age.
+
+Pure: a frozen table in, a frozen table out. Each (source, id) keeps its newest sighting;
+sightings older than ``max_age_s`` are dropped. The same aircraft seen by two sources (say
+ADS-B and its own Zenoh state) must not repel twice, so positions closer than ``merge_m`` are
+merged, keeping the freshest.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+
+import numpy as np
+
+from onboard.types import NeighbourObservation
+from protocols.frames import geodetic_to_link, ned_to_link_vectors
+from protocols.link import FloatArray, Link
+
+
+@dataclass(frozen=True)
+class NeighbourTable:
+    """Newest sighting per ``source:id``."""
+
+    entries: Mapping[str, NeighbourObservation] = field(
+        default_factory=lambda: MappingProxyType({})
+    )
+
+    def __len__(self) -> int:
+        return len(self.entries)
+
+
+def update(
+    table: NeighbourTable,
+    observations: Iterable[NeighbourObservation],
+    now_s: float,
+    *,
+    max_age_s: float,
+    ignore_keys: frozenset[str] = frozenset(),
+) -> NeighbourTable:
+    """Insert newer sightings and drop stale ones.
+
+    Parameters
+    ----------
+    table : NeighbourTable
+    observations : iterable of NeighbourObservation
+        Arrived since the last update, any order.
+    now_s : float
+        Current time, s (same clock as the sightings).
+    max_age_s : float
+        Sightings older than this are dropped, s.
+    ignore_keys : frozenset of str
+        ``source:id`` keys that are this vehicle itself (its own Zenoh state, its ADS-B out).
+    """
+    entries = dict(table.entries)
+    for obs in observations:
+        if obs.key in ignore_keys:
+            continue
+        old = entries.get(obs.key)
+        if old is None or obs.t_s >= old.t_s:
+            entries[obs.key] = obs
+    fresh = {k: o for k, o in entries.items() if now_s - o.t_s <= max_age_s}
+    return NeighbourTable(MappingProxyType(fresh))
+
+
+def positions_in_link(
+    table: NeighbourTable,
+    own_q_m: FloatArray,
+    link: Link,
+    now_s: float,
+    *,
+    merge_m: float = 1.0,
+) -> FloatArray:
+    """Neighbour positions in ``link``'s frame at ``now_s``, shape (k, 3), merged across sources.
+
+    Absolute sightings are converted with :func:`protocols.frames.geodetic_to_link`; relative
+    ones are added to own position ``own_q_m`` (own position when the sighting was made is
+    approximated by the current one, an error of own speed x sighting age). Sightings with a
+    velocity are propagated to ``now_s`` (constant velocity).
+    """
+    obs = sorted(table.entries.values(), key=lambda o: -o.t_s)  # freshest first for merging
+    if not obs:
+        return np.zeros((0, 3))
+    absolute = [o for o in obs if o.lat_deg is not None]
+    relative = [o for o in obs if o.lat_deg is None and o.rel_ned_m is not None]
+    parts: list[FloatArray] = []
+    ages: list[float] = []
+    if absolute:
+        q = geodetic_to_link(
+            np.array([o.lat_deg for o in absolute]),
+            np.array([o.lon_deg for o in absolute]),
+            np.array([o.alt_m for o in absolute]),
+            link,
+        )
+        q = np.asarray(q, dtype=np.float64).reshape(-1, 3)
+        vel = np.array(
+            [o.vel_ned_mps if o.vel_ned_mps is not None else (0.0,) * 3 for o in absolute]
+        )
+        age = np.array([now_s - o.t_s for o in absolute])
+        q = q + np.asarray(ned_to_link_vectors(vel, link)).reshape(-1, 3) * age[:, None]
+        parts.append(q)
+        ages += list(age)
+    if relative:
+        rel = np.array([o.rel_ned_m for o in relative], dtype=np.float64)
+        q_rel = own_q_m[None, :] + np.asarray(ned_to_link_vectors(rel, link)).reshape(-1, 3)
+        parts.append(q_rel)
+        ages += [now_s - o.t_s for o in relative]
+    q_all = np.concatenate(parts, axis=0)
+    order = np.argsort(np.array(ages), kind="stable")
+    q_all = q_all[order]
+    kept: list[FloatArray] = []
+    for q_i in q_all:
+        if all(float(np.linalg.norm(q_i - k)) >= merge_m for k in kept):
+            kept.append(q_i)
+    return np.array(kept, dtype=np.float64).reshape(-1, 3)
+
+
+def sources_seen(table: NeighbourTable) -> set[str]:
+    """Sources with at least one fresh sighting."""
+    return {o.source for o in table.entries.values()}

@@ -1,0 +1,360 @@
+"""Wiring: clock, MAVLink link, Zenoh session and the pure step, in one asyncio TaskGroup.
+
+A step runs when a new GLOBAL_POSITION_INT arrives (so the setpoint follows the telemetry
+with the least delay; the executor asks for it at 20 Hz) and, without one, every
+``1 / rate_hz`` s (so stale telemetry is noticed); position steps never come faster than
+``max_rate_hz``. A watchdog task hands control back if the step
+loop itself stops (ArduPlane has no GUIDED timeout of its own).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import contextlib
+import json
+import logging
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+from onboard.adapters import (
+    ENVELOPE_PARAMS,
+    EXECUTOR_COMMANDS,
+    Adapter,
+    AdapterMemo,
+    envelope_from_params,
+    stream_requests,
+)
+from onboard.executor import (
+    COMMANDING,
+    ExecutorConfig,
+    ExecutorState,
+    Phase,
+    initial_state,
+    step,
+)
+from onboard.failsafe import FailsafeConfig
+from onboard.guidance import GuidanceConfig
+from onboard.mavlink_io import EndpointError, MavlinkLink, parse_endpoint
+from onboard.types import AutopilotKind, Inputs, ModeRequest, Outputs, ProtocolOffer
+from onboard.zenoh_io import ZenohIO
+from protocols.kinematics import FixedWingLimits
+from protocols.wire import VehicleState
+
+log = logging.getLogger("skylane.onboard")
+
+
+@dataclass(frozen=True)
+class RunnerConfig:
+    """Everything ``skylane onboard`` is told (flags or TOML)."""
+
+    mavlink: str
+    vehicle: str
+    network: str
+    route: tuple[str, ...] = ()
+    zenoh_connect: tuple[str, ...] = ()
+    zenoh_listen: tuple[str, ...] = ()
+    zenoh: bool = True
+    protocol_files: tuple[str, ...] = ()
+    autopilot: AutopilotKind | None = None
+    failsafe_action: ModeRequest = ModeRequest.LOITER
+    exit_action: ModeRequest = ModeRequest.LOITER
+    required_sources: tuple[str, ...] = ()
+    rate_hz: float = 10.0
+    max_rate_hz: float = 50.0
+    state_rate_hz: float = 10.0
+    heartbeat_timeout_s: float = 10.0
+    param_timeout_s: float = 3.0
+    watchdog_s: float = 1.0
+    lead_s: float = 1.0
+    bank_max_deg: float = 45.0
+    climb_max_mps: float = 5.0
+    sink_max_mps: float = 5.0
+    accel_max_mps2: float = 3.0
+
+
+def executor_config(cfg: RunnerConfig, kind: AutopilotKind, adapter: Adapter) -> ExecutorConfig:
+    """The pure executor's configuration for this vehicle and autopilot."""
+    env = adapter.envelope
+    limits = FixedWingLimits(
+        v_min_mps=env.v_min_mps if env else 1.0,
+        v_max_mps=env.v_max_mps if env else 100.0,
+        bank_max_rad=math.radians(cfg.bank_max_deg),
+        climb_max_mps=cfg.climb_max_mps,
+        sink_max_mps=cfg.sink_max_mps,
+        accel_max_mps2=cfg.accel_max_mps2,
+    )
+    guidance = GuidanceConfig(
+        lead_s=cfg.lead_s,
+        fixed_wing=kind.is_fixed_wing,
+        limits=limits if kind.is_fixed_wing else None,
+        envelope=env,
+        climb_max_mps=cfg.climb_max_mps,
+        sink_max_mps=cfg.sink_max_mps,
+    )
+    return ExecutorConfig(
+        vehicle=cfg.vehicle,
+        network=cfg.network,
+        autopilot=kind,
+        guidance=guidance,
+        failsafe=FailsafeConfig(action=cfg.failsafe_action, required_sources=cfg.required_sources),
+        exit_action=cfg.exit_action,
+        route=cfg.route,
+    )
+
+
+def read_protocol_files(paths: Sequence[str], now_s: float) -> list[ProtocolOffer]:
+    """Protocol documents from files (offline use and tests); unreadable = OSError."""
+    offers = []
+    for path in paths:
+        text = Path(path).read_text()
+        try:
+            doc: object = json.loads(text)
+        except ValueError as exc:
+            doc = f"not JSON: {exc}"
+        offers.append(ProtocolOffer(now_s, path, doc))
+    return offers
+
+
+@dataclass
+class Runner:
+    """One executor beside one autopilot. Build with :meth:`start`, drive with :meth:`run`."""
+
+    cfg: RunnerConfig
+    mav: MavlinkLink
+    zio: ZenohIO | None
+    adapter: Adapter
+    config: ExecutorConfig
+    clock: Callable[[], float]
+    state: ExecutorState = field(default_factory=lambda: ExecutorState())
+    memo: AdapterMemo = field(default_factory=AdapterMemo)
+    pending_offers: list[ProtocolOffer] = field(default_factory=list)
+    last_tick_s: float = 0.0
+    last_state_pub_s: float = -math.inf
+    seq: int = 0
+    last_out: Outputs = field(default_factory=Outputs)
+    latencies_s: collections.deque[float] = field(
+        default_factory=lambda: collections.deque(maxlen=100_000)
+    )
+    _seen_positions: int = 0
+    _last_setpoint_s: float = -math.inf
+
+    def tick(self) -> Outputs:
+        """One step: drain inputs, step, send commands, publish alerts and state."""
+        now = self.clock()
+        store = self.mav.store
+        neighbours, acks = store.drain()
+        offers, self.pending_offers = self.pending_offers, []
+        route = None
+        seen: tuple[tuple[str, float], ...] = ()
+        if self.zio is not None:
+            z_offers, z_neighbours, route, z_seen = self.zio.drain()
+            offers += z_offers
+            neighbours += z_neighbours
+            if z_seen is not None:
+                seen = (("zenoh", z_seen),)
+        inputs = Inputs(
+            telemetry=store.telemetry,
+            status=store.status,
+            neighbours=tuple(neighbours),
+            protocols=tuple(offers),
+            route=route,
+            acks=tuple(a for a in acks if a.command in EXECUTOR_COMMANDS),
+            source_seen_s=seen,
+        )
+        for ack in acks:
+            if ack.command not in EXECUTOR_COMMANDS and not ack.accepted:
+                log.warning("autopilot refused command %d (MAV_RESULT %d)", ack.command, ack.result)
+        new_position = store.position_count != self._seen_positions
+        self._seen_positions = store.position_count
+        previous_route = self.state.route
+        self.state, out = step(self.state, inputs, now, self.config)
+        if self.zio is not None and self.state.route != previous_route:
+            self.zio.watch_links(self.state.route)
+        sent = self.apply(out, now)
+        if new_position and sent:
+            self.latencies_s.append(time.perf_counter() - store.position_perf_s)
+        self.last_out = out
+        self.last_tick_s = now
+        # 10% slack: ticks at 20 Hz then publish every other one, a steady 10 Hz
+        if now - self.last_state_pub_s >= 0.9 / self.cfg.state_rate_hz:
+            self.publish_state(now)
+        return out
+
+    def apply(self, out: Outputs, now: float) -> bool:
+        """Send the step's mode request and setpoints (at most at the adapter's rate), publish
+        its alerts, log its lines. Returns whether setpoints were sent."""
+        for line in out.log:
+            getattr(log, line.level)("%s: %s", self.cfg.vehicle, line.text)
+        if out.mode_request is not None:
+            self.mav.send_command(self.adapter.mode_command(out.mode_request))
+        sent = False
+        # 10% slack so that a 20 Hz telemetry stream is not thinned to 10 Hz by jitter
+        due = now - self._last_setpoint_s >= 0.9 * self.adapter.setpoint_period_s
+        if out.guidance is not None and due:
+            commands, self.memo = self.adapter.setpoints(
+                out.guidance, self.mav.store.telemetry, self.memo
+            )
+            for cmd in commands:
+                self.mav.send_command(cmd)
+            self._last_setpoint_s = now
+            sent = True
+        if self.zio is not None:
+            for alert in out.alerts:
+                self.zio.publish_alert(alert)
+        for alert in out.alerts:
+            log.warning("%s: alert %s: %s", self.cfg.vehicle, alert.kind, alert.reason)
+        return sent
+
+    def publish_state(self, now: float) -> None:
+        telemetry = self.mav.store.telemetry
+        if self.zio is None or telemetry is None:
+            return
+        status = self.mav.store.status
+        in_link = self.last_out.q_link_m is not None and bool(self.state.link_id)
+        try:
+            state = VehicleState(
+                vehicle=self.cfg.vehicle,
+                network=self.cfg.network,
+                link=self.state.link_id if in_link else "",
+                state=str(self.state.phase),
+                mode=status.mode if status else "",
+                t_unix_s=max(telemetry.t_s, 0.0),
+                lat_deg=telemetry.lat_deg,
+                lon_deg=telemetry.lon_deg,
+                alt_m=telemetry.alt_m,
+                vel_ned_mps=telemetry.vel_ned_mps,
+                q_link_m=self.last_out.q_link_m if in_link else None,
+                p_link_mps=self.last_out.p_link_mps if in_link else None,
+                seq=self.seq,
+            )
+        except ValueError as exc:  # ProtocolRejected: e.g. an out-of-range position
+            log.warning("own state not published: %s", exc)
+            return
+        self.zio.publish_state(state)
+        self.seq += 1
+        self.last_state_pub_s = now
+
+    def hand_back(self, why: str) -> None:
+        """Stop commanding and hand back with the failsafe action (shutdown, watchdog)."""
+        if self.state.phase in COMMANDING:
+            log.error(
+                "%s: %s; handing back with %s", self.cfg.vehicle, why, self.cfg.failsafe_action
+            )
+            self.mav.send_command(self.adapter.mode_command(self.cfg.failsafe_action))
+            self.state = replace(self.state, phase=Phase.FAILSAFE, engaged=False)
+
+    async def run(self, stop: asyncio.Event) -> None:
+        try:
+            async with asyncio.TaskGroup() as tg:
+                tg.create_task(self._heartbeats(stop))
+                tg.create_task(self._steps(stop))
+                tg.create_task(self._watchdog(stop))
+        finally:
+            self.hand_back("executor stopping")
+
+    async def _heartbeats(self, stop: asyncio.Event) -> None:
+        while not stop.is_set():
+            self.mav.send_heartbeat()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(stop.wait(), 1.0)
+
+    async def _steps(self, stop: asyncio.Event) -> None:
+        # A new position steps at once. Without one for 1 / rate_hz (telemetry lost, or a slow
+        # stream) a timer step runs so that failsafes still fire. Only position steps are
+        # throttled to max_rate_hz, and only against each other, so a timer step that happens
+        # just before a position never delays it.
+        period = 1.0 / self.cfg.rate_hz
+        min_period = 1.0 / self.cfg.max_rate_hz
+        event = self.mav.position_event
+        last_position_tick = -math.inf
+        while not stop.is_set():
+            got = False
+            with contextlib.suppress(TimeoutError):
+                got = await asyncio.wait_for(event.wait(), period)
+            if got:
+                wait = min_period - (time.monotonic() - last_position_tick)
+                if wait > 0:
+                    await asyncio.sleep(wait)
+                event.clear()
+                last_position_tick = time.monotonic()
+            self.tick()
+
+    async def _watchdog(self, stop: asyncio.Event) -> None:
+        while not stop.is_set():
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(stop.wait(), self.cfg.watchdog_s / 2)
+            if self.clock() - self.last_tick_s > self.cfg.watchdog_s and self.last_tick_s > 0:
+                self.hand_back(f"no executor step for {self.cfg.watchdog_s} s")
+
+
+def build_runner(
+    cfg: RunnerConfig,
+    mav: MavlinkLink,
+    zio: ZenohIO | None,
+    *,
+    clock: Callable[[], float] = time.time,
+) -> Runner:
+    """A runner for a link that has met its autopilot (HEARTBEAT seen, parameters read)."""
+    status = mav.store.status
+    kind = cfg.autopilot or (status.kind if status else None)
+    if kind is None:
+        raise EndpointError(
+            f"the autopilot on {mav.endpoint} is not one skylane drives (ArduPlane, ArduCopter, "
+            "PX4); pass --autopilot to override"
+        )
+    envelope = envelope_from_params(kind, mav.store.params)
+    names = [n for pair in ENVELOPE_PARAMS[kind] for n in pair]
+    if names and envelope is None:
+        log.warning(
+            "%s: airspeed envelope %s not read; flying the link's range", cfg.vehicle, names
+        )
+    adapter = Adapter(kind, envelope)
+    config = executor_config(cfg, kind, adapter)
+    if zio is not None:
+        zio.watch_links(cfg.route)
+    runner = Runner(cfg, mav, zio, adapter, config, clock, state=initial_state(config))
+    runner.pending_offers = read_protocol_files(cfg.protocol_files, clock())
+    log.info("%s: %s on %s, envelope %s", cfg.vehicle, kind, mav.endpoint, envelope)
+    return runner
+
+
+def envelope_param_names(kind: AutopilotKind) -> list[str]:
+    return [n for pair in ENVELOPE_PARAMS[kind] for n in pair]
+
+
+async def start(
+    cfg: RunnerConfig, stack: contextlib.AsyncExitStack, *, clock: Callable[[], float] = time.time
+) -> Runner:
+    """Open the links, meet the autopilot, read its envelope; everything closes with ``stack``."""
+    endpoint = parse_endpoint(cfg.mavlink)
+    mav = await stack.enter_async_context(
+        MavlinkLink(endpoint, clock=clock, kind_override=cfg.autopilot)
+    )
+    status = await mav.wait_heartbeat(cfg.heartbeat_timeout_s)
+    kind = cfg.autopilot or status.kind
+    for request in stream_requests():
+        mav.send_command(request)
+    names = envelope_param_names(kind) if kind is not None else []
+    deadline = time.monotonic() + cfg.param_timeout_s
+    while names and kind is not None and envelope_from_params(kind, mav.store.params) is None:
+        if time.monotonic() > deadline:
+            break
+        for name in names:
+            mav.request_param(name)
+        await asyncio.sleep(0.2)
+    zio = None
+    if cfg.zenoh and (cfg.autopilot or status.kind):
+        zio = stack.enter_context(
+            ZenohIO(
+                cfg.network,
+                cfg.vehicle,
+                connect=cfg.zenoh_connect,
+                listen=cfg.zenoh_listen,
+                clock=clock,
+            )
+        )
+    return build_runner(cfg, mav, zio, clock=clock)

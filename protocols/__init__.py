@@ -1,0 +1,35 @@
+"""skylane protocols: the link model, its validation and the paper's math (pure, vectorised).
+
+Only the model, the errors and the loader are imported here, so that ``import protocols``
+stays light and the math modules (``protocols.apf``, ``protocols.geometry``, ...) are
+imported by name where they are used.
+"""
+
+from .errors import LinkInfeasible, Problem, ProtocolRejected
+from .link import Faces, Link, Network, Origin
+from .loader import (
+    link_to_document,
+    load_document,
+    load_link,
+    load_network,
+    parse_document,
+    parse_link,
+    parse_network,
+)
+
+__all__ = [
+    "Faces",
+    "Link",
+    "LinkInfeasible",
+    "Network",
+    "Origin",
+    "Problem",
+    "ProtocolRejected",
+    "link_to_document",
+    "load_document",
+    "load_link",
+    "load_network",
+    "parse_document",
+    "parse_link",
+    "parse_network",
+]

@@ -1,0 +1,163 @@
+"""``skylane onboard``: run the executor beside one autopilot.
+
+Every option can also be given in a TOML file (``--config onboard.toml``) under the same name
+as the long flag (``mavlink = "udpin://0.0.0.0:14550"``, ``zenoh-connect = ["tcp/..."]``);
+flags on the command line win over the file.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import signal
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import click
+
+from onboard.types import AutopilotKind, ModeRequest
+from skylane.cli import UserError
+
+ACTIONS = [m.value for m in ModeRequest if m is not ModeRequest.ENGAGE]
+KINDS = [k.value for k in AutopilotKind]
+SOURCES = ["adsb", "obstacle", "zenoh"]
+
+# long flag -> (RunnerConfig field, kind) ; kind: str, list, float, bool, choice
+_KEYS: dict[str, tuple[str, str]] = {
+    "mavlink": ("mavlink", "str"),
+    "vehicle": ("vehicle", "str"),
+    "network": ("network", "str"),
+    "route": ("route", "route"),
+    "zenoh-connect": ("zenoh_connect", "list"),
+    "zenoh-listen": ("zenoh_listen", "list"),
+    "no-zenoh": ("zenoh", "negbool"),
+    "protocol": ("protocol_files", "list"),
+    "autopilot": ("autopilot", "kind"),
+    "failsafe-action": ("failsafe_action", "action"),
+    "exit-action": ("exit_action", "action"),
+    "require-source": ("required_sources", "sources"),
+    "rate-hz": ("rate_hz", "float"),
+    "heartbeat-timeout": ("heartbeat_timeout_s", "float"),
+    "lead": ("lead_s", "float"),
+    "bank-max-deg": ("bank_max_deg", "float"),
+}
+
+
+def _from_toml(path: str) -> dict[str, Any]:
+    try:
+        with Path(path).open("rb") as f:
+            doc = tomllib.load(f)
+    except OSError as exc:
+        raise UserError(f"cannot read config {path}: {exc.strerror or exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise UserError(f"config {path} is not valid TOML: {exc}") from None
+    unknown = sorted(set(doc) - set(_KEYS) - {"config"})
+    if unknown:
+        raise UserError(f"config {path}: unknown keys {unknown} (keys are the long flags)")
+    return doc
+
+
+def _convert(key: str, value: Any, where: str) -> Any:
+    field_name, kind = _KEYS[key]
+    try:
+        if kind == "str":
+            if not isinstance(value, str) or not value:
+                raise ValueError("must be a non-empty string")
+            return value
+        if kind == "route":
+            items = value.split(",") if isinstance(value, str) else value
+            if not isinstance(items, list | tuple) or not all(isinstance(x, str) for x in items):
+                raise ValueError("must be L1,L2,... or a list of link ids")
+            route = tuple(x.strip() for x in items if x.strip())
+            if not route:
+                raise ValueError("is empty")
+            return route
+        if kind in ("list", "sources"):
+            items = [value] if isinstance(value, str) else value
+            if not isinstance(items, list | tuple) or not all(isinstance(x, str) for x in items):
+                raise ValueError("must be a string or a list of strings")
+            if kind == "sources" and set(items) - set(SOURCES):
+                raise ValueError(f"sources are {SOURCES}")
+            return tuple(items)
+        if kind == "float":
+            number = float(value)
+            if not number > 0:
+                raise ValueError("must be positive")
+            return number
+        if kind == "negbool":
+            if not isinstance(value, bool):
+                raise ValueError("must be true or false")
+            return not value
+        if kind == "kind":
+            return AutopilotKind(value)
+        if kind == "action":
+            if value not in ACTIONS:
+                raise ValueError(f"must be one of {ACTIONS}")
+            return ModeRequest(value)
+    except (ValueError, TypeError) as exc:
+        raise UserError(f"{where}{key}: {exc}") from None
+    raise AssertionError(field_name)  # pragma: no cover
+
+
+@click.command(context_settings={"help_option_names": ["-h", "--help"]})
+@click.option("--mavlink", help="Autopilot link: udpin://HOST:PORT (listen), udpout://HOST:PORT "
+              "(send to), or serial:///dev/ttyAMA0:921600.")  # fmt: skip
+@click.option("--vehicle", help="This vehicle's id, as used in the Zenoh keys.")
+@click.option("--network", help="The network name (skylane/<network>/...).")
+@click.option("--route", help="Link ids to fly, in order: L1,L2,... (else from "
+              "skylane/<net>/route/<vehicle>).")  # fmt: skip
+@click.option("--zenoh-connect", multiple=True, help="Zenoh endpoint to connect to, e.g. "
+              "tcp/10.0.0.1:7447 (repeatable). Multicast scouting is off.")  # fmt: skip
+@click.option("--zenoh-listen", multiple=True, help="Zenoh endpoint to listen on (repeatable).")
+@click.option("--no-zenoh", is_flag=True, default=None, help="Run without Zenoh (protocols "
+              "from --protocol files, no state published).")  # fmt: skip
+@click.option("--protocol", multiple=True, help="A protocol document file to load at start "
+              "(repeatable); Zenoh versions that are newer replace it.")  # fmt: skip
+@click.option("--config", "config_path", help="TOML file whose keys are these long flags.")
+@click.option("--autopilot", type=click.Choice(KINDS), help="Override the autopilot detected "
+              "from its HEARTBEAT.")  # fmt: skip
+@click.option("--failsafe-action", type=click.Choice(ACTIONS), help="How to hand back on a "
+              "failsafe: loiter, hold or rtl (default loiter). A pilot's mode change is never "
+              "overridden.")  # fmt: skip
+@click.option("--exit-action", type=click.Choice(ACTIONS), help="Mode to hand back in after "
+              "the last link's exit (default loiter).")  # fmt: skip
+@click.option("--require-source", multiple=True, type=click.Choice(SOURCES), help="A neighbour "
+              "source that must stay alive, else failsafe (repeatable).")  # fmt: skip
+@click.option("--rate-hz", type=float, help="Step rate when no telemetry arrives, Hz (default 10); "
+              "with telemetry it steps on each GLOBAL_POSITION_INT (20 Hz).")  # fmt: skip
+@click.option("--heartbeat-timeout", type=float, help="Seconds to wait for the autopilot's "
+              "first HEARTBEAT (default 10).")  # fmt: skip
+@click.option("--lead", type=float, help="Setpoint lead time in seconds (default 1).")
+@click.option("--bank-max-deg", type=float, help="Fixed-wing bank limit, deg (default 45).")
+def onboard(config_path: str | None, **flags: Any) -> None:
+    """Fly the link protocols of a route through one autopilot (companion computer)."""
+    values: dict[str, Any] = {}
+    if config_path:
+        for key, value in _from_toml(config_path).items():
+            values[_KEYS[key][0]] = _convert(key, value, f"config {config_path}: ")
+    for name, value in flags.items():
+        key = name.replace("_", "-")
+        if value is None or value == ():
+            continue
+        values[_KEYS[key][0]] = _convert(key, value, "--")
+    missing = [k for k in ("mavlink", "vehicle", "network") if k not in values]
+    if missing:
+        raise UserError(f"missing {', '.join('--' + m for m in missing)} (flag or config key)")
+    from onboard.runner import RunnerConfig  # the executor and its deps only when running
+
+    cfg = RunnerConfig(**values)
+    asyncio.run(_main(cfg))
+
+
+async def _main(cfg: Any) -> None:
+    from onboard.runner import start
+
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(NotImplementedError, RuntimeError):
+            loop.add_signal_handler(sig, stop.set)
+    async with contextlib.AsyncExitStack() as stack:
+        runner = await start(cfg, stack)
+        await runner.run(stop)

@@ -1,0 +1,170 @@
+"""onboard.adapters and onboard.modes: the right MAVLink commands, masks and mode numbers."""
+
+from __future__ import annotations
+
+import math
+
+import pymap3d
+import pytest
+from numpy.testing import assert_allclose
+
+from onboard.adapters import (
+    MAV_CMD_DO_SET_MODE,
+    MAV_CMD_GUIDED_CHANGE_ALTITUDE,
+    MAV_CMD_GUIDED_CHANGE_HEADING,
+    MAV_CMD_GUIDED_CHANGE_SPEED,
+    TYPE_MASK_POS_VEL,
+    TYPE_MASK_VEL_ACCEL,
+    Adapter,
+    AdapterMemo,
+    CommandInt,
+    ParamSet,
+    PositionTargetGlobalInt,
+    PositionTargetLocalNed,
+    envelope_from_params,
+    stream_requests,
+)
+from onboard.modes import custom_mode, detect, mode_name
+from onboard.types import AutopilotKind, Guidance, ModeRequest, OwnTelemetry, SpeedEnvelope
+
+G = Guidance(
+    t_s=100.0,
+    link_id="L1",
+    accel_ned_mps2=(0.1, -0.2, 0.05),
+    vel_ned_mps=(1.0, 11.0, -0.5),
+    speed_mps=12.0,
+    course_deg=84.8,
+    turn_rate_rps=-0.05,
+    climb_mps=0.5,
+    alt_m=230.5,
+    lat_deg=40.4237,
+    lon_deg=-86.9212,
+    lead_s=1.0,
+)
+
+
+def test_type_masks_are_the_documented_bits() -> None:
+    # velocity + acceleration: position, yaw, yaw rate ignored; never FORCE_SET (bit 9)
+    assert TYPE_MASK_VEL_ACCEL == 0b1100_0000_0111 == 3079
+    # position + velocity: acceleration, yaw, yaw rate ignored
+    assert TYPE_MASK_POS_VEL == 0b1101_1100_0000 == 3520
+
+
+def test_arduplane_sends_speed_altitude_heading_with_lateral_accel() -> None:
+    adapter = Adapter(AutopilotKind.ARDUPLANE, SpeedEnvelope(10.0, 30.0))
+    cmds, _ = adapter.setpoints(G, None, AdapterMemo())
+    by_cmd = {c.command: c for c in cmds if isinstance(c, CommandInt)}
+    assert set(by_cmd) == {
+        MAV_CMD_GUIDED_CHANGE_SPEED,
+        MAV_CMD_GUIDED_CHANGE_ALTITUDE,
+        MAV_CMD_GUIDED_CHANGE_HEADING,
+    }
+    assert by_cmd[MAV_CMD_GUIDED_CHANGE_SPEED].param2 == pytest.approx(12.0)
+    assert by_cmd[MAV_CMD_GUIDED_CHANGE_ALTITUDE].z == pytest.approx(230.5)
+    heading = by_cmd[MAV_CMD_GUIDED_CHANGE_HEADING]
+    assert heading.param2 == pytest.approx(84.8)
+    assert heading.param3 == pytest.approx(12.0 * 0.05)  # a_lat = v |turn rate|
+
+
+def test_arduplane_speed_is_clamped_and_wind_corrected() -> None:
+    adapter = Adapter(AutopilotKind.ARDUPLANE, SpeedEnvelope(10.0, 30.0))
+    slow = Guidance(**{**G.__dict__, "speed_mps": 6.0})
+    cmds, _ = adapter.setpoints(slow, None, AdapterMemo())
+    assert cmds[0].param2 == 10.0  # type: ignore[union-attr]
+    # 2 m/s of head wind: airspeed 14 at 12 ground speed -> ask for 2 more
+    tel = OwnTelemetry(0.0, 40.0, -86.0, 200.0, (12.0, 0.0, 0.0), airspeed_mps=14.0)
+    cmds, _ = adapter.setpoints(G, tel, AdapterMemo())
+    assert cmds[0].param2 == pytest.approx(14.0)  # type: ignore[union-attr]
+
+
+def test_heading_stays_in_0_360_and_zero_turn_keeps_a_floor() -> None:
+    adapter = Adapter(AutopilotKind.ARDUPLANE, min_lat_accel_mps2=0.5)
+    g = Guidance(**{**G.__dict__, "course_deg": -1e-17 % 360.0, "turn_rate_rps": 0.0})
+    cmds, _ = adapter.setpoints(g, None, AdapterMemo())
+    heading = cmds[2]
+    assert isinstance(heading, CommandInt)
+    assert 0.0 <= heading.param2 < 360.0 and heading.param3 == 0.5
+
+
+@pytest.mark.parametrize("kind", [AutopilotKind.ARDUCOPTER, AutopilotKind.PX4_MC])
+def test_multicopters_get_velocity_and_acceleration(kind: AutopilotKind) -> None:
+    cmds, _ = Adapter(kind).setpoints(G, None, AdapterMemo())
+    (target,) = cmds
+    assert isinstance(target, PositionTargetLocalNed)
+    assert target.type_mask == TYPE_MASK_VEL_ACCEL and target.frame == 1
+    assert target.vel_ned_mps == G.vel_ned_mps and target.accel_ned_mps2 == G.accel_ned_mps2
+
+
+def test_px4_fixed_wing_carrot_is_ahead_on_the_course_and_trim_is_rate_limited() -> None:
+    adapter = Adapter(AutopilotKind.PX4_FW, SpeedEnvelope(10.0, 20.0), carrot_s=4.0)
+    cmds, memo = adapter.setpoints(G, None, AdapterMemo())
+    carrot = cmds[0]
+    assert isinstance(carrot, PositionTargetGlobalInt)
+    assert carrot.type_mask == TYPE_MASK_POS_VEL and carrot.frame == 5
+    e, n, _ = pymap3d.geodetic2enu(
+        carrot.lat_int * 1e-7, carrot.lon_int * 1e-7, 0.0, G.lat_deg, G.lon_deg, 0.0
+    )
+    assert_allclose(math.hypot(e, n), 60.0, atol=0.05)  # max(12 * 4, 60)
+    assert_allclose(math.degrees(math.atan2(e, n)), G.course_deg, atol=0.01)
+    assert [c for c in cmds if isinstance(c, ParamSet)] == [ParamSet("FW_AIRSPD_TRIM", 12.0)]
+    again, memo2 = adapter.setpoints(Guidance(**{**G.__dict__, "speed_mps": 15.0}), None, memo)
+    assert not any(isinstance(c, ParamSet) for c in again)  # within the 1 s interval
+    later = Guidance(**{**G.__dict__, "speed_mps": 15.0, "t_s": 101.5})
+    cmds3, _ = adapter.setpoints(later, None, memo2)
+    assert ParamSet("FW_AIRSPD_TRIM", 15.0) in cmds3
+
+
+@pytest.mark.parametrize(
+    ("kind", "request_", "expected"),
+    [
+        (AutopilotKind.ARDUPLANE, ModeRequest.ENGAGE, (15, 0)),
+        (AutopilotKind.ARDUPLANE, ModeRequest.LOITER, (12, 0)),
+        (AutopilotKind.ARDUPLANE, ModeRequest.RTL, (11, 0)),
+        (AutopilotKind.ARDUCOPTER, ModeRequest.ENGAGE, (4, 0)),
+        (AutopilotKind.ARDUCOPTER, ModeRequest.HOLD, (17, 0)),
+        (AutopilotKind.PX4_MC, ModeRequest.ENGAGE, (6, 0)),
+        (AutopilotKind.PX4_FW, ModeRequest.LOITER, (4, 3)),
+        (AutopilotKind.PX4_FW, ModeRequest.RTL, (4, 5)),
+    ],
+)
+def test_mode_commands(
+    kind: AutopilotKind, request_: ModeRequest, expected: tuple[int, int]
+) -> None:
+    cmd = Adapter(kind).mode_command(request_)
+    assert cmd.command == MAV_CMD_DO_SET_MODE
+    assert cmd.params[0] == 1.0 and (cmd.params[1], cmd.params[2]) == expected
+
+
+def test_mode_names_round_trip_through_custom_mode() -> None:
+    for kind in AutopilotKind:
+        for name in ("GUIDED", "LOITER", "RTL") if "ardu" in kind else ("OFFBOARD", "AUTO.LOITER"):
+            main, sub = custom_mode(kind, name)
+            number = main if "ardu" in kind else (main << 16) | (sub << 24)
+            assert mode_name(kind, number) == name
+    assert mode_name(AutopilotKind.ARDUPLANE, 99) == "MODE(99)"
+
+
+def test_autodetect() -> None:
+    assert detect(3, 1) is AutopilotKind.ARDUPLANE
+    assert detect(3, 2) is AutopilotKind.ARDUCOPTER
+    assert detect(12, 2) is AutopilotKind.PX4_MC
+    assert detect(12, 1) is AutopilotKind.PX4_FW
+    assert detect(8, 1) is None and detect(3, 6) is None
+
+
+def test_envelope_from_params() -> None:
+    plane = AutopilotKind.ARDUPLANE
+    assert envelope_from_params(plane, {"AIRSPEED_MIN": 10, "AIRSPEED_MAX": 30}) == SpeedEnvelope(
+        10, 30
+    )
+    assert envelope_from_params(plane, {"ARSPD_FBW_MIN": 9, "ARSPD_FBW_MAX": 22}) == SpeedEnvelope(
+        9, 22
+    )
+    assert envelope_from_params(plane, {"AIRSPEED_MIN": 10}) is None
+    assert envelope_from_params(AutopilotKind.PX4_FW, {"FW_AIRSPD_MIN": 10, "FW_AIRSPD_MAX": 20})
+    assert envelope_from_params(AutopilotKind.ARDUCOPTER, {"AIRSPEED_MIN": 10}) is None
+
+
+def test_stream_requests_ask_for_position_at_20_hz() -> None:
+    reqs = {int(c.params[0]): c.params[1] for c in stream_requests()}
+    assert reqs[33] == pytest.approx(50_000.0)  # GLOBAL_POSITION_INT interval in us

@@ -1,0 +1,79 @@
+"""``skylane onboard``: help, config merging, one-line errors with exit status 2."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from skylane.cli import main
+
+
+def test_help_explains_each_option(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["onboard", "--help"]) == 0
+    out = capsys.readouterr().out
+    for flag in ("--mavlink", "--vehicle", "--network", "--route", "--zenoh-connect", "--config",
+                 "--autopilot", "--failsafe-action", "serial:///dev/ttyAMA0:921600"):  # fmt: skip
+        assert flag in out
+
+
+@pytest.mark.parametrize(
+    ("toml", "needle"),
+    [
+        ("mavlink = ", "not valid TOML"),
+        ('colour = "red"', "unknown keys ['colour']"),
+        ('mavlink = "udpin://0.0.0.0:1"\nvehicle = 3\nnetwork = "n"', "vehicle: must be"),
+        ('failsafe-action = "land"', "failsafe-action: must be one of"),
+        ("rate-hz = -1", "rate-hz: must be positive"),
+    ],
+)
+def test_bad_config_is_one_line_exit_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], toml: str, needle: str
+) -> None:
+    path = tmp_path / "onboard.toml"
+    path.write_text(toml)
+    assert main(["onboard", "--config", str(path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert needle in err and "\n" not in err
+
+
+def test_missing_config_file_and_missing_flags(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["onboard", "--config", str(tmp_path / "nope.toml")]) == 2
+    assert "cannot read config" in capsys.readouterr().err
+    assert main(["onboard", "--vehicle", "v"]) == 2
+    assert "missing --mavlink, --network" in capsys.readouterr().err
+
+
+@pytest.mark.timeout(60)
+def test_unreachable_endpoint_is_one_line_exit_2(tmp_path: Path) -> None:
+    """Nothing answers on the port: no HEARTBEAT within the timeout; flags override TOML."""
+    path = tmp_path / "onboard.toml"
+    path.write_text('mavlink = "udpout://127.0.0.1:9"\nvehicle = "uav1"\nnetwork = "n"\n'
+                    'heartbeat-timeout = 30\n')  # fmt: skip
+    proc = subprocess.run(
+        [sys.executable, "-m", "skylane", "onboard", "--config", str(path), "--no-zenoh",
+         "--heartbeat-timeout", "0.5"],
+        capture_output=True, text=True, timeout=50,
+    )  # fmt: skip
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert lines == ["skylane: no autopilot HEARTBEAT on udpout://127.0.0.1:9 within 0.5 s"]
+
+
+def test_bad_endpoint_url(capsys: pytest.CaptureFixture[str]) -> None:
+    argv = [
+        "onboard",
+        "--mavlink",
+        "tcp://1.2.3.4:5",
+        "--vehicle",
+        "v",
+        "--network",
+        "n",
+        "--no-zenoh",
+    ]
+    assert main(argv) == 2
+    assert "is not udpin://HOST:PORT" in capsys.readouterr().err

@@ -1,0 +1,125 @@
+"""The runner end to end over real UDP and a Zenoh peer, against a fake autopilot double.
+
+(The SITL tests in test_sitl_closed_loop.py fly the real emulation; this one pins the wiring:
+streams requested, GUIDED asked before setpoints, state published, pilot takeover honoured.)
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import pytest
+import zenoh
+
+from onboard.runner import RunnerConfig, start
+from onboard.zenoh_io import make_config
+from protocols import parse_link
+from protocols.frames import link_to_geodetic
+
+
+async def _until(cond: Callable[[], Any], timeout_s: float = 15.0) -> Any:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = cond()
+        if value:
+            return value
+        await asyncio.sleep(0.02)
+    raise AssertionError("condition not met in time")
+
+
+@pytest.mark.timeout(90)
+def test_runner_flies_a_copter_and_yields_to_the_pilot(make_doc, free_port, fake_autopilot) -> None:  # type: ignore[no-untyped-def]
+    doc = make_doc()
+    link = parse_link(doc)
+    lat, lon, alt = link_to_geodetic(np.array([[100.0, 0.0, 0.0]]), link)
+    fake = fake_autopilot(mav_type=2, autopilot=3, custom_mode=5)  # ArduCopter in LOITER, armed
+    fake.position = (float(lat[0]), float(lon[0]), float(alt[0]), (0.0, 10.0, 0.0))
+    zport, mport = free_port(), free_port()
+    ground = zenoh.open(make_config(listen=[f"tcp/127.0.0.1:{zport}"]))
+    states: list[dict[str, Any]] = []
+    alerts: list[str] = []
+    lock = threading.Lock()
+
+    def on_state(sample: Any) -> None:
+        with lock:
+            states.append(json.loads(sample.payload.to_bytes()))
+
+    def on_alert(sample: Any) -> None:
+        with lock:
+            alerts.append(str(sample.key_expr))
+
+    def answer(query: Any) -> None:
+        query.reply("skylane/purdue-demo/link/L1/protocol", json.dumps(doc))
+
+    entities = [
+        ground.declare_queryable("skylane/purdue-demo/link/L1/protocol", answer),
+        ground.declare_subscriber("skylane/purdue-demo/vehicle/uav1/state", on_state),
+        ground.declare_subscriber("skylane/purdue-demo/alert/**", on_alert),
+    ]
+    cfg = RunnerConfig(
+        mavlink=f"udpin://127.0.0.1:{mport}",
+        vehicle="uav1",
+        network="purdue-demo",
+        route=("L1",),
+        zenoh_connect=(f"tcp/127.0.0.1:{zport}",),
+        heartbeat_timeout_s=10.0,
+    )
+
+    async def scenario() -> None:
+        fake.connect_to(mport)
+        stop = asyncio.Event()
+
+        async def pump() -> None:
+            while not stop.is_set():
+                fake.pump()
+                await asyncio.sleep(0.05)
+
+        async with contextlib.AsyncExitStack() as stack:
+            pumping = asyncio.create_task(pump())
+            runner = await start(cfg, stack)
+            running = asyncio.create_task(runner.run(stop))
+            try:
+                await _until(lambda: fake.of_type("SET_POSITION_TARGET_LOCAL_NED"))
+                await _until(lambda: any(s["state"] == "FOLLOWING" for s in states))
+                # the pilot takes it back
+                fake.custom_mode = 5
+                await _until(lambda: any("/alert/pilot/uav1" in a for a in alerts))
+                n = len(fake.of_type("SET_POSITION_TARGET_LOCAL_NED"))
+                await asyncio.sleep(0.5)  # nothing more may come (a bounded wait, not a settle)
+                assert len(fake.of_type("SET_POSITION_TARGET_LOCAL_NED")) == n
+            finally:
+                stop.set()
+                await running
+                await pumping
+
+    try:
+        asyncio.run(scenario())
+    finally:
+        for e in entities:
+            e.undeclare()
+        ground.close()
+        fake.close()
+    msgs = fake.received
+    names = [m.get_type() for m in msgs]
+    hb = [m for m in msgs if m.get_type() == "HEARTBEAT"]
+    assert hb and all(m.type == 18 and m.get_srcComponent() == 191 for m in hb)
+    intervals = {int(m.param1) for m in msgs if m.get_type() == "COMMAND_LONG" and m.command == 511}
+    assert 33 in intervals  # GLOBAL_POSITION_INT requested with SET_MESSAGE_INTERVAL
+    set_mode = next(
+        i for i, m in enumerate(msgs) if m.get_type() == "COMMAND_LONG" and m.command == 176
+    )
+    assert msgs[set_mode].param2 == 4  # GUIDED
+    first_sp = names.index("SET_POSITION_TARGET_LOCAL_NED")
+    assert set_mode < first_sp  # ArduCopter: GUIDED first, then setpoints
+    sp = msgs[first_sp]
+    assert sp.type_mask == 3079 and sp.target_system == 1 and sp.target_component == 1
+    assert sp.vy == pytest.approx(10.0, abs=0.5)  # east at |v_hat| in NED
+    seqs = [s["seq"] for s in states]
+    assert seqs == sorted(seqs) and len(seqs) >= 2

@@ -1,0 +1,145 @@
+"""onboard.zenoh_io against a second Zenoh peer on tcp/127.0.0.1 (the ground's role)."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import pytest
+import zenoh
+
+from onboard.types import Alert
+from onboard.zenoh_io import ZenohIO, make_config, parse_route
+from protocols.wire import VehicleState
+
+NET = "testnet"
+
+
+def _wait(cond: Callable[[], Any], timeout_s: float = 10.0) -> Any:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = cond()
+        if value:
+            return value
+        time.sleep(0.01)
+    raise AssertionError("condition not met in time")
+
+
+def _state(vehicle: str, seq: int = 0) -> VehicleState:
+    return VehicleState(
+        vehicle=vehicle,
+        network=NET,
+        link="",
+        state="WAITING",
+        mode="",
+        t_unix_s=1.0,
+        lat_deg=40.0,
+        lon_deg=-86.0,
+        alt_m=200.0,
+        vel_ned_mps=(1.0, 2.0, 3.0),
+        seq=seq,
+    )
+
+
+def test_parse_route() -> None:
+    assert parse_route(b'["L1", "L2"]') == ("L1", "L2")
+    assert parse_route(b'{"links": ["L3"]}') == ("L3",)
+    doc = b'{"schema": "skylane.route/1", "network": "n", "vehicle": "v", "links": ["L1"]}'
+    assert parse_route(doc, "n", "v") == ("L1",)
+    assert "vehicle" in str(parse_route(doc, "n", "w"))
+    for bad in (b"", b"[]", b"[1]", b'{"route": ["L1"]}', b"\xff"):
+        assert isinstance(parse_route(bad), str)
+
+
+@pytest.mark.timeout(60)
+def test_late_joiner_gets_protocol_and_route_and_exchanges_states(make_doc, free_port) -> None:  # type: ignore[no-untyped-def]
+    port = free_port()
+    ground = zenoh.open(make_config(listen=[f"tcp/127.0.0.1:{port}"]))
+    doc = make_doc(network=NET)
+    states: list[bytes] = []
+    alerts: list[tuple[str, bytes]] = []
+    lock = threading.Lock()
+
+    def on_state(sample: Any) -> None:
+        with lock:
+            states.append(sample.payload.to_bytes())
+
+    def on_alert(sample: Any) -> None:
+        with lock:
+            alerts.append((str(sample.key_expr), sample.payload.to_bytes()))
+
+    def answer(query: Any) -> None:
+        key = str(query.key_expr)
+        if key.endswith("/protocol"):
+            query.reply(f"skylane/{NET}/link/L1/protocol", json.dumps(doc))
+        else:
+            query.reply(f"skylane/{NET}/route/uav1", json.dumps(["L1"]))
+
+    entities = [
+        ground.declare_queryable(f"skylane/{NET}/link/L1/protocol", answer),
+        ground.declare_queryable(f"skylane/{NET}/route/uav1", answer),
+        ground.declare_subscriber(f"skylane/{NET}/vehicle/uav1/state", on_state),
+        ground.declare_subscriber(f"skylane/{NET}/alert/**", on_alert),
+    ]
+    try:
+        with ZenohIO(NET, "uav1", connect=[f"tcp/127.0.0.1:{port}"], clock=time.time) as zio:
+            zio.watch_links(["L1"])
+            got: dict[str, Any] = {"offers": [], "neighbours": [], "route": None}
+
+            def drained() -> bool:
+                offers, neighbours, route, _ = zio.drain()
+                got["offers"] += offers
+                got["neighbours"] += neighbours
+                got["route"] = route or got["route"]
+                return bool(got["offers"]) and got["route"] is not None
+
+            _wait(drained)
+            assert got["route"] == ("L1",)
+            assert got["offers"][0].document == doc
+            assert got["offers"][0].key == f"skylane/{NET}/link/L1/protocol"
+
+            # a newer version put by the ground arrives through the subscription
+            ground.put(
+                f"skylane/{NET}/link/L1/protocol", json.dumps(make_doc(network=NET, version=2))
+            )
+            # a neighbour's state, our own echo (ignored) and garbage (ignored)
+            ground.put(f"skylane/{NET}/vehicle/uav2/state", _state("uav2").encode())
+            ground.put(f"skylane/{NET}/vehicle/uav1/state", _state("uav1").encode())
+            ground.put(f"skylane/{NET}/vehicle/uav3/state", b"{not json")
+
+            def newer() -> bool:
+                offers, neighbours, _, _ = zio.drain()
+                got["offers"] += offers
+                got["neighbours"] += neighbours
+                return any(o.document.get("version") == 2 for o in got["offers"]) and bool(
+                    got["neighbours"]
+                )
+
+            _wait(newer)
+            assert [n.key for n in got["neighbours"]] == ["zenoh:uav2"]
+            assert got["neighbours"][0].vel_ned_mps == (1.0, 2.0, 3.0)
+
+            # own state and alerts reach the ground; the liveliness token is visible
+            zio.publish_state(_state("uav1", seq=5))
+            zio.publish_alert(Alert(3.0, "pilot", "mode changed to FBWA"))
+            _wait(lambda: states and alerts)
+            with lock:
+                assert json.loads(states[-1])["seq"] == 5
+                key, body = alerts[-1]
+            assert key == f"skylane/{NET}/alert/pilot/uav1"
+            assert json.loads(body)["reason"] == "mode changed to FBWA"
+            tokens = [
+                str(r.ok.key_expr)
+                for r in ground.liveliness().get(f"skylane/{NET}/alive/*", timeout=5)
+                if r.ok is not None
+            ]
+            assert tokens == [f"skylane/{NET}/alive/uav1"]
+            _, _, _, seen = zio.drain()
+            assert seen is not None  # connected to a peer: the zenoh source is alive
+    finally:
+        for e in entities:
+            e.undeclare()
+        ground.close()

@@ -1,0 +1,118 @@
+"""MAVSDK 4 (the ctypes binding) connects to the SITL as to PX4 and ArduPilot, unchanged.
+
+MAVSDK listens on udpin://127.0.0.1:PORT (a loopback bind) and the SITL sends there, the PX4
+SITL convention. Waits are polls with deadlines on conditions.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from collections.abc import AsyncIterator, Awaitable, Callable
+from typing import Any, TypeVar
+
+import pytest
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityNedYaw
+from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+from mavsdk.plugins.telemetry import FlightMode
+
+from sitl.flavours import FLAVOURS
+from sitl.mavlink_io import Geodesy
+from sitl.server import BackgroundSitl, SitlConfig, VehicleSpec
+from sitl.udp_io import free_udp_port_base
+
+HOME = Geodesy(40.4144, -86.9290, 180.0)
+pytestmark = pytest.mark.timeout(90)
+T = TypeVar("T")
+
+
+async def first(stream: AsyncIterator[T], cond: Callable[[T], bool], timeout_s: float) -> T:
+    async def scan() -> T:
+        async for item in stream:
+            if cond(item):
+                return item
+        raise AssertionError("stream ended")
+
+    return await asyncio.wait_for(scan(), timeout_s)
+
+
+async def retry(action: Callable[[], Awaitable[Any]], timeout_s: float) -> None:
+    """Repeat ``action`` until it does not raise (arming is refused while sensors settle)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            await action()
+            return
+        except Exception:
+            if time.monotonic() > deadline:
+                raise
+
+
+async def connect(port: int) -> tuple[Mavsdk, Any]:
+    sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+    system = await sdk.first_autopilot(timeout_s=15.0)
+    assert system is not None
+    return sdk, system
+
+
+def run_sitl(flavour_name: str, speedup: float) -> tuple[BackgroundSitl, int]:
+    port = free_udp_port_base(1)
+    config = SitlConfig(HOME, (VehicleSpec(FLAVOURS[flavour_name], 1),))
+    return BackgroundSitl(config, f"udpout://127.0.0.1:{port}", speedup), port
+
+
+def test_px4_multicopter_connect_arm_takeoff_and_offboard_velocity() -> None:
+    server, port = run_sitl("px4-multicopter", 5.0)
+
+    async def scenario() -> None:
+        sdk, system = await connect(port)
+        async with sdk:
+            assert await system.is_connected()
+            telemetry, action, offboard = (
+                TelemetryAsync(system),
+                ActionAsync(system),
+                OffboardAsync(system),
+            )
+            pos = await first(telemetry.subscribe_position(), lambda p: True, 10.0)
+            assert math.isclose(pos.latitude_deg, HOME.lat_deg, abs_tol=1e-6)
+            await retry(action.arm, 15.0)
+            await first(telemetry.subscribe_armed(), bool, 5.0)
+            await action.takeoff()
+            await first(telemetry.subscribe_position(), lambda p: p.relative_altitude_m > 2.0, 15.0)
+            await offboard.set_velocity_ned(VelocityNedYaw(3.0, -1.0, 0.0, 0.0))
+            await offboard.start()
+            await first(telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.OFFBOARD, 5.0)
+            v = await first(
+                telemetry.subscribe_velocity_ned(),
+                lambda v: abs(v.north_m_s - 3.0) < 0.05 and abs(v.east_m_s + 1.0) < 0.05,
+                10.0,
+            )
+            assert abs(v.down_m_s) < 0.05
+            await offboard.stop()
+
+    with server:
+        asyncio.run(scenario())
+
+
+def test_arduplane_connect_position_and_arm() -> None:
+    server, port = run_sitl("arduplane", 10.0)
+
+    async def scenario() -> None:
+        sdk, system = await connect(port)
+        async with sdk:
+            telemetry, action = TelemetryAsync(system), ActionAsync(system)
+            pos = await first(telemetry.subscribe_position(), lambda p: True, 10.0)
+            assert math.isclose(pos.absolute_altitude_m, HOME.alt_m, abs_tol=0.1)
+            await retry(action.arm, 15.0)
+            await first(telemetry.subscribe_armed(), bool, 5.0)
+            mode = await first(
+                telemetry.subscribe_flight_mode(), lambda m: m != FlightMode.UNKNOWN, 5.0
+            )
+            assert mode == FlightMode.MANUAL
+
+    with server:
+        asyncio.run(scenario())
