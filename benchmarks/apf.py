@@ -7,9 +7,10 @@ Baselines (both compute the same full law: pair term, walls and damping):
   output_type="ndarray")``, per-pair math on the pair list and an ``np.add.at`` scatter.
 
 Configurations: N vehicles uniform in the paper's tube (walls |y|, |z| <= 40 m, x as long as
-needed) at a mean spacing of r* (each vehicle has ~4 neighbours within r*), and a denser
-one at 0.75 r*. Every method gets the same configuration and the results are asserted equal
-(to 1e-12 m/s^2) before anything is timed.
+needed) at a mean spacing of r* (each vehicle has ~4 neighbours within r*), a denser one at
+0.75 r*, and one at r* inside the set A only (|y|, |z| <= 20 m, where vehicles settle).
+Every method gets the same configuration and the results are asserted equal (to 1e-12
+m/s^2) before anything is timed.
 
 Timing: methods are interleaved round by round (so a noisy neighbour on the machine hits
 them alike); each round times a batch of calls; the reported time is the best round's mean
@@ -61,10 +62,14 @@ def kdtree_pairlist(q: FloatArray, p: FloatArray, link: Link) -> FloatArray:
     return u
 
 
-def tube_config(n: int, spacing_m: float, seed: int) -> tuple[FloatArray, FloatArray]:
+def tube_config(
+    n: int, spacing_m: float, seed: int, half_width_m: float = 40.0
+) -> tuple[FloatArray, FloatArray]:
+    """n vehicles uniform in |y|, |z| <= half_width (40: the walls; 20: the set A)."""
     rng = np.random.default_rng(seed)
-    length = n * spacing_m**3 / 80.0**2
-    q = rng.uniform([0.0, -40.0, -40.0], [length, 40.0, 40.0], size=(n, 3))
+    w = half_width_m
+    length = n * spacing_m**3 / (2.0 * w) ** 2
+    q = rng.uniform([0.0, -w, -w], [length, w, w], size=(n, 3))
     p = np.array([10.0, 0.0, 0.0]) + rng.normal(scale=1.0, size=(n, 3))
     return q, p
 
@@ -101,10 +106,13 @@ def time_methods(
 
 
 def run(
-    spacing_factor: float, rounds: int, link: Link
+    spacing_factor: float, rounds: int, link: Link, half_width_m: float = 40.0
 ) -> dict[int, dict[str, tuple[float, float]]]:
     spacing = spacing_factor * link.r_star_m
-    print(f"\n## mean spacing {spacing_factor:g} r* = {spacing:.2f} m (tube |y|,|z| <= 40 m)")
+    print(
+        f"\n## mean spacing {spacing_factor:g} r* = {spacing:.2f} m"
+        f" (|y|,|z| <= {half_width_m:g} m{': the walls' if half_width_m == 40 else ': the set A'})"
+    )
     head = (
         f"{'N':>6} {'nb/veh':>6} | {'cells us':>9} {'us/veh':>6} | {'kdtree us':>9} {'us/veh':>6}"
         f" | {'kd/cells':>8} {'(cpu)':>6} | {'all-pairs us':>12} {'all/cells':>9}"
@@ -113,7 +121,7 @@ def run(
     print("-" * len(head))
     results: dict[int, dict[str, tuple[float, float]]] = {}
     for n in SIZES:
-        q, p = tube_config(n, spacing, seed=n)
+        q, p = tube_config(n, spacing, seed=n, half_width_m=half_width_m)
         u = acceleration(q, p, link)
         np.testing.assert_allclose(u, kdtree_pairlist(q, p, link), rtol=0.0, atol=1e-12)
         methods: dict[str, Method] = {"cells": acceleration, "kdtree": kdtree_pairlist}
@@ -179,6 +187,7 @@ def main() -> None:
     print("times: best round's mean wall time per call (methods interleaved); us = microseconds")
     run(1.0, rounds, link)
     run(0.75, rounds, link)
+    run(1.0, rounds, link, half_width_m=20.0)
     z_bin_sweep(link, rounds)
 
 

@@ -146,7 +146,7 @@ async def run_executors(count: int, seconds: float) -> list[float]:
                     zenoh=False,
                     protocol_files=(str(LINK_FILE),),
                     autopilot=AutopilotKind.ARDUCOPTER,
-                    heartbeat_timeout_s=30.0,
+                    connect_timeout_s=30.0,
                 )
                 runner = await start(cfg, stack)
                 runners.append(runner)

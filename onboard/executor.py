@@ -37,6 +37,7 @@ from onboard.guidance import (
 from onboard.modes import requested_mode
 from onboard.protocol_cache import ProtocolCache, Verifier, accept_unsigned, offer
 from onboard.types import (
+    AdmissionRequest,
     Alert,
     AutopilotKind,
     AutopilotStatus,
@@ -50,8 +51,6 @@ from onboard.types import (
 from protocols.geometry import in_junction, inside_tube
 from protocols.link import Link
 from protocols.potentials import wall_distances_m
-
-MAV_CMD_DO_SET_MODE = 176
 
 
 class Phase(StrEnum):
@@ -78,7 +77,8 @@ class ExecutorConfig:
     exit_action: ModeRequest = ModeRequest.LOITER
     neighbour_max_age_s: float = 2.0
     neighbour_merge_m: float = 1.0
-    require_grant: bool = False
+    require_grant: bool = False  # wait in WAITING for an admission grant of the first link
+    admission_retry_s: float = 5.0
     prestream_s: float = 1.0  # PX4: stream setpoints this long before asking for OFFBOARD
     mode_retry_s: float = 2.0
     route: tuple[str, ...] = ()  # fixed route (--route); a Zenoh route replaces it
@@ -103,6 +103,7 @@ class ExecutorState:
     engage_requested_s: float | None = None
     stream_since_s: float | None = None
     granted: frozenset[str] = frozenset()
+    admission_asked_s: float | None = None
     refusals: int = 0
     last_refusal: str = ""
     failsafe_kind: str = ""
@@ -257,13 +258,25 @@ def _waiting(
     link = state.cache.active(first, now_s)
     if link is None:
         return stay()
-    if config.require_grant and first not in state.granted:
-        return stay()
     window = speed_window(link, config.guidance.envelope)
     if isinstance(window, str):
         trigger = fs.Trigger("envelope", window, None)
         new, out = _failsafe(state, trigger, now_s, log)
         return new, replace(out, alerts=(*alerts, *out.alerts))
+    if config.require_grant and first not in state.granted:
+        # ask the ground for an entry slot (design.md §4 admission), again every retry period
+        asked = state.admission_asked_s
+        if asked is not None and now_s - asked < config.admission_retry_s:
+            return stay()
+        q, p, _ = own_in_link(telemetry, link)
+        request = AdmissionRequest(
+            first,
+            (float(q[0]), float(q[1]), float(q[2])),
+            (float(p[0]), float(p[1]), float(p[2])),
+        )
+        log.append(LogLine(now_s, "info", f"asking admission to {first}"))
+        new = replace(state, admission_asked_s=now_s)
+        return new, Outputs(alerts=tuple(alerts), log=tuple(log), admission_request=request)
     log.append(LogLine(now_s, "info", f"ENTERING {first} v{link.version}"))
     new = _go(state, Phase.ENTERING, now_s, link_id=first, route_index=0, engaged=False, refusals=0)
     return _commanding(

@@ -423,7 +423,8 @@ class MavlinkLink:
         while self.store.status is None:
             if time.monotonic() > deadline:
                 raise EndpointError(
-                    f"no autopilot HEARTBEAT on {self.endpoint} within {timeout_s:g} s"
+                    f"no autopilot HEARTBEAT on --mavlink {self.endpoint} within {timeout_s:g} s "
+                    "(is the autopilot running and sending to this endpoint?)"
                 )
             self.send_heartbeat()
             await asyncio.sleep(0.1)

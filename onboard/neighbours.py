@@ -53,6 +53,9 @@ def update(
     ignore_keys : frozenset of str
         ``source:id`` keys that are this vehicle itself (its own Zenoh state, its ADS-B out).
     """
+    observations = list(observations)
+    if not observations and not table.entries:
+        return table
     entries = dict(table.entries)
     for obs in observations:
         if obs.key in ignore_keys:

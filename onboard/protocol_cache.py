@@ -85,6 +85,9 @@ def offer(
     -------
     (ProtocolCache, CacheReport)
     """
+    offers = list(offers)
+    if not offers and not cache.pending:
+        return cache, CacheReport()  # the common step: nothing arrived, nothing waiting
     links = dict(cache.links)
     pending = dict(cache.pending)
     log: list[LogLine] = []

@@ -63,10 +63,11 @@ class RunnerConfig:
     failsafe_action: ModeRequest = ModeRequest.LOITER
     exit_action: ModeRequest = ModeRequest.LOITER
     required_sources: tuple[str, ...] = ()
+    require_admission: bool = False
     rate_hz: float = 10.0
     max_rate_hz: float = 50.0
     state_rate_hz: float = 10.0
-    heartbeat_timeout_s: float = 10.0
+    connect_timeout_s: float = 10.0  # first HEARTBEAT; first Zenoh peer (--zenoh-connect)
     param_timeout_s: float = 3.0
     watchdog_s: float = 1.0
     lead_s: float = 1.0
@@ -103,6 +104,7 @@ def executor_config(cfg: RunnerConfig, kind: AutopilotKind, adapter: Adapter) ->
         failsafe=FailsafeConfig(action=cfg.failsafe_action, required_sources=cfg.required_sources),
         exit_action=cfg.exit_action,
         route=cfg.route,
+        require_grant=cfg.require_admission,
     )
 
 
@@ -156,7 +158,9 @@ class Runner:
             neighbours += z_neighbours
             if z_seen is not None:
                 seen = (("zenoh", z_seen),)
+        granted = self.zio.granted(now) if self.zio is not None else frozenset()
         inputs = Inputs(
+            granted_links=granted,
             telemetry=store.telemetry,
             status=store.status,
             neighbours=tuple(neighbours),
@@ -205,6 +209,8 @@ class Runner:
         if self.zio is not None:
             for alert in out.alerts:
                 self.zio.publish_alert(alert)
+            if out.admission_request is not None:
+                self.zio.request_admission(out.admission_request)
         for alert in out.alerts:
             log.warning("%s: alert %s: %s", self.cfg.vehicle, alert.kind, alert.reason)
         return sent
@@ -238,11 +244,15 @@ class Runner:
         self.seq += 1
         self.last_state_pub_s = now
 
-    def hand_back(self, why: str) -> None:
+    def hand_back(self, why: str, *, level: int = logging.ERROR) -> None:
         """Stop commanding and hand back with the failsafe action (shutdown, watchdog)."""
         if self.state.phase in COMMANDING:
-            log.error(
-                "%s: %s; handing back with %s", self.cfg.vehicle, why, self.cfg.failsafe_action
+            log.log(
+                level,
+                "%s: %s; handing back with %s",
+                self.cfg.vehicle,
+                why,
+                self.cfg.failsafe_action,
             )
             self.mav.send_command(self.adapter.mode_command(self.cfg.failsafe_action))
             self.state = replace(self.state, phase=Phase.FAILSAFE, engaged=False)
@@ -254,7 +264,7 @@ class Runner:
                 tg.create_task(self._steps(stop))
                 tg.create_task(self._watchdog(stop))
         finally:
-            self.hand_back("executor stopping")
+            self.hand_back("executor stopping", level=logging.WARNING)
 
     async def _heartbeats(self, stop: asyncio.Event) -> None:
         while not stop.is_set():
@@ -307,7 +317,7 @@ def build_runner(
             "PX4); pass --autopilot to override"
         )
     envelope = envelope_from_params(kind, mav.store.params)
-    names = [n for pair in ENVELOPE_PARAMS[kind] for n in pair]
+    names = envelope_param_names(kind)
     if names and envelope is None:
         log.warning(
             "%s: airspeed envelope %s not read; flying the link's range", cfg.vehicle, names
@@ -334,7 +344,7 @@ async def start(
     mav = await stack.enter_async_context(
         MavlinkLink(endpoint, clock=clock, kind_override=cfg.autopilot)
     )
-    status = await mav.wait_heartbeat(cfg.heartbeat_timeout_s)
+    status = await mav.wait_heartbeat(cfg.connect_timeout_s)
     kind = cfg.autopilot or status.kind
     for request in stream_requests():
         mav.send_command(request)
@@ -357,4 +367,26 @@ async def start(
                 clock=clock,
             )
         )
+        if cfg.zenoh_connect:
+            await wait_zenoh_peer(zio, cfg.zenoh_connect, cfg.connect_timeout_s)
     return build_runner(cfg, mav, zio, clock=clock)
+
+
+class ZenohUnreachable(OSError):
+    """No Zenoh peer or router reachable at the --zenoh-connect endpoints (exit 2)."""
+
+
+async def wait_zenoh_peer(zio: ZenohIO, endpoints: Sequence[str], timeout_s: float) -> None:
+    """Wait until the session has a peer or a router; raise :class:`ZenohUnreachable` if not.
+
+    Zenoh opens a peer session even when nothing answers at its connect endpoints (it keeps
+    retrying in the background), so reachability is checked on the session's peer list.
+    """
+    deadline = time.monotonic() + timeout_s
+    while not zio.connected():
+        if time.monotonic() > deadline:
+            raise ZenohUnreachable(
+                f"no Zenoh peer or router reachable at {', '.join(endpoints)} within "
+                f"{timeout_s:g} s (--zenoh-connect; is the ground or a router running there?)"
+            )
+        await asyncio.sleep(0.05)

@@ -8,7 +8,7 @@ tests): the receive time of the message, not the autopilot's boot time.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import StrEnum
 from typing import Literal
 
@@ -177,6 +177,15 @@ class LogLine:
 
 
 @dataclass(frozen=True)
+class AdmissionRequest:
+    """Ask the ground for an entry slot into ``link_id`` (the entry state in its frame)."""
+
+    link_id: str
+    q_m: Vec3
+    p_mps: Vec3
+
+
+@dataclass(frozen=True)
 class Outputs:
     """One step's result. ``guidance`` is None whenever the executor must not command."""
 
@@ -186,4 +195,4 @@ class Outputs:
     log: tuple[LogLine, ...] = ()
     q_link_m: Vec3 | None = None
     p_link_mps: Vec3 | None = None
-    extra: dict[str, float] = field(default_factory=dict, compare=False)
+    admission_request: AdmissionRequest | None = None

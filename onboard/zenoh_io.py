@@ -24,7 +24,7 @@ from typing import Any
 
 import zenoh
 
-from onboard.types import Alert, NeighbourObservation, ProtocolOffer
+from onboard.types import AdmissionRequest, Alert, NeighbourObservation, ProtocolOffer
 from protocols.errors import ProtocolRejected
 from protocols.wire import VehicleState, decode
 
@@ -66,6 +66,7 @@ class _Inbox:
     protocols: list[ProtocolOffer] = field(default_factory=list)
     neighbours: list[NeighbourObservation] = field(default_factory=list)
     route: tuple[str, ...] | None = None
+    grants: dict[str, float] = field(default_factory=dict)  # link -> slot start, Unix s
     last_sample_s: float | None = None
     rejected: int = 0
 
@@ -193,7 +194,47 @@ class ZenohIO:
             self._inbox.neighbours.append(obs)
             self._seen()
 
+    def request_admission(self, request: AdmissionRequest) -> None:
+        """``get`` on ``admission/<link>`` with the entry state; the reply is a
+        ``skylane.admission/1`` decision (the ground's format)."""
+        if self._session is None:
+            return
+        body = {
+            "vehicle": self.vehicle,
+            "q_m": [list(request.q_m)],
+            "p_mps": [list(request.p_mps)],
+        }
+        link_id = request.link_id
+
+        def on_reply(reply: Any) -> None:
+            sample = reply.ok
+            if sample is None:
+                log.warning("admission to %s: error reply", link_id)
+                return
+            try:
+                doc = json.loads(sample.payload.to_bytes())
+                granted = doc["granted"] is True and self.vehicle in doc.get("vehicles", [])
+                slot = float(doc.get("slot_unix_s") or 0.0)
+            except (ValueError, KeyError, TypeError, AttributeError) as exc:
+                log.warning("admission to %s: bad reply: %s", link_id, exc)
+                return
+            if granted:
+                with self._inbox.lock:
+                    self._inbox.grants[link_id] = slot
+                log.info("admission to %s granted from %.1f", link_id, slot)
+            else:
+                log.info("admission to %s not granted: %s", link_id, doc.get("reason", ""))
+
+        self._session.get(
+            self.key("admission", link_id), on_reply, payload=json.dumps(body), timeout=5.0
+        )
+
     # ------------------------------------------------------------------ runner side
+
+    def granted(self, now_unix_s: float) -> frozenset[str]:
+        """Links whose granted slot has begun."""
+        with self._inbox.lock:
+            return frozenset(k for k, slot in self._inbox.grants.items() if slot <= now_unix_s)
 
     def drain(
         self,
@@ -210,6 +251,11 @@ class ZenohIO:
         if self._session is not None and list(self._session.info.peers_zid()):
             seen = self.clock()  # connected to a peer: the source is alive even if quiet
         return protocols, neighbours, route, seen
+
+    def connected(self) -> bool:
+        """Whether the session has at least one peer or router right now."""
+        info = self._session.info if self._session is not None else None
+        return info is not None and bool(list(info.peers_zid()) or list(info.routers_zid()))
 
     def publish_state(self, state: VehicleState) -> None:
         if self._state_pub is not None:

@@ -59,7 +59,9 @@ def pair_acceleration(
             window[k] += np.bincount(j, weights=f, minlength=width)
             window[k] -= np.bincount(i, weights=f, minlength=width)
     u = np.empty((n, 3))
-    u[cells.order] = acc.T
+    columns = u.T  # fill u's columns through its transpose: the cheapest unsort measured
+    for k in range(3):
+        columns[k][cells.order] = acc[k]
     return u
 
 

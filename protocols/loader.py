@@ -170,6 +170,8 @@ def _size_problems(raw: Mapping[str, Any], prefix: str) -> list[Problem]:
         size = len(json.dumps(raw, separators=(",", ":"), allow_nan=True).encode())
     except (TypeError, ValueError):
         return []  # not JSON-serialisable: the structural check names the offending field
+    except RecursionError:
+        return [Problem(prefix, "document is nested too deeply")]
     if size <= MAX_LINK_DOCUMENT_BYTES:
         return []
     return [

@@ -1,9 +1,10 @@
 """All pairs of vehicles closer than a cutoff, in O(N) time and memory (a sorted cell list).
 
-Why not scipy's cKDTree: building the tree and ``query_pairs`` cost more than the force
-evaluation itself at the densities of a link (a few neighbours within r* per vehicle); a
-cell list sorted by integer keys, walked with dense table lookups, finds the same pairs about
-twice as fast and keeps every temporary in cache (benchmarks/apf.py measures both).
+Why not scipy's cKDTree: building the tree and ``query_pairs`` cost more than the whole
+force evaluation at the densities of a link (a few neighbours within r* per vehicle); a cell
+list sorted by integer keys, walked with dense table lookups block by block, finds the same
+pairs in less time and keeps every temporary in cache (benchmarks/apf.py measures both;
+below KDTREE_BELOW vehicles cKDTree wins and is used).
 
 The method (design.md section 2's r* is the cutoff, so pairs beyond it contribute exactly 0):
 
@@ -14,13 +15,19 @@ The method (design.md section 2's r* is the cutoff, so pairs beyond it contribut
   half-stencil, so each pair is found once); in each it reads one contiguous run of sorted
   vehicles from a dense table ``start[key]``. The run is cut to the z window
   ``|dz| <= sqrt(r_cut^2 - d_xy^2)``, d_xy the vehicle's distance to that column, and
-  skipped when ``d_xy >= r_cut``: 5 runs per vehicle, about 3x the pairs as candidates;
-- runs and candidates are computed block by block (~16k candidates at a time, so every
+  skipped when ``d_xy >= r_cut``: 5 runs per vehicle, about 3.7x the pairs as candidates
+  (6.9 candidates for 1.9 pairs per vehicle at a mean spacing of r*);
+- a run is expanded slot by slot (the k-th vehicle of every run longer than k), which is
+  cheaper than ``np.repeat`` over so many short runs;
+- runs and candidates are computed block by block (~14k candidates at a time, so every
   temporary stays in cache), and only pairs with ``|q_i - q_j| < r_cut`` are kept.
 
-Sparse layouts (vehicles spread over a grid much larger than N cells) first compress empty
-x (then y) slabs away, which keeps neighbouring slabs neighbours; if the table would still be
-too large, the pair search falls back to ``scipy.spatial.cKDTree`` (same pairs, slower).
+Cells are a hair (1e-9) larger than the cutoff, so that rounding in the cell index can never
+put two vehicles closer than the cutoff two cells apart (a test on lattices at multiples of
+r/2 caught exactly that). Sparse layouts (vehicles spread over a grid much larger than N
+cells) first compress empty x (then y) slabs away, which keeps neighbouring slabs neighbours;
+if the table would still be too large, the pair search falls back to
+``scipy.spatial.cKDTree`` (same pairs, slower).
 """
 
 from __future__ import annotations
@@ -36,6 +43,11 @@ from protocols.link import FloatArray
 
 IntArray = npt.NDArray[np.intp]
 
+_TO_COLUMNS = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 1.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0]])
+"""Squared distance of a vehicle to its half-stencil's neighbour columns from (1-fx)^2,
+(1-fy)^2 and fy^2: (0,+1) -> (1-fy)^2, (+1,-1) -> (1-fx)^2 + fy^2, (+1,0) -> (1-fx)^2,
+(+1,+1) -> (1-fx)^2 + (1-fy)^2."""
+
 Z_BINS = 2
 """z bins per column height; 2 measured best at link densities (benchmarks/apf.py)."""
 
@@ -43,9 +55,10 @@ KDTREE_BELOW = 400
 """Below this many vehicles cKDTree's pair search is cheaper than building the cell list
 (whose cost at small N is numpy's per-call overhead; measured crossover ~450 vehicles)."""
 
-BLOCK_CANDIDATES = 16384
+BLOCK_CANDIDATES = 14000
 """Candidate pairs expanded at once: large enough to amortise numpy's per-call cost, small
-enough that every temporary stays in the core's cache."""
+enough that every temporary stays in the core's cache (measured at link densities: blocks
+of 1500-3000 vehicles, 10k-20k candidates, cost least per vehicle)."""
 
 
 @dataclass(frozen=True)
@@ -73,16 +86,15 @@ class PairBlock:
 class CellList:
     """Vehicles sorted into cells of a cutoff ``r_cut_m``; iterate pairs with :meth:`blocks`.
 
-    ``order[k]`` is the caller's index of the k-th sorted vehicle; ``xs, ys, zs`` are the
-    sorted coordinates. The remaining fields describe the grid (``start[key]`` is the first
-    sorted vehicle of cell ``key``); on the cKDTree fallback ``pairs`` holds every pair.
+    ``order[k]`` is the caller's index of the k-th sorted vehicle; ``xyz`` (3, N) holds the
+    sorted coordinates (rows ``xs, ys, zs``). The remaining fields describe the grid
+    (``start[key]`` is the first sorted vehicle of cell ``key``); on the cKDTree fallback
+    ``pairs`` holds every pair.
     """
 
     r_cut_m: float
     order: IntArray
-    xs: FloatArray
-    ys: FloatArray
-    zs: FloatArray
+    xyz: FloatArray  # (3, N) sorted coordinates
     keys: IntArray  # (N,) sorted cell keys
     start: IntArray  # (ncell + 1,) first sorted vehicle of each cell
     origin_m: FloatArray  # (3,) grid origin: x, y of column 0 and z of bin 0
@@ -99,6 +111,24 @@ class CellList:
     def n(self) -> int:
         """Number of vehicles."""
         return int(self.order.shape[0])
+
+    @property
+    def xs(self) -> FloatArray:
+        """Sorted x, m."""
+        out: FloatArray = self.xyz[0]
+        return out
+
+    @property
+    def ys(self) -> FloatArray:
+        """Sorted y, m."""
+        out: FloatArray = self.xyz[1]
+        return out
+
+    @property
+    def zs(self) -> FloatArray:
+        """Sorted z, m."""
+        out: FloatArray = self.xyz[2]
+        return out
 
     def blocks(self) -> Iterator[PairBlock]:
         """Yield the pairs closer than ``r_cut_m`` block by block (deterministic order)."""
@@ -128,27 +158,18 @@ class CellList:
         s = self.z_bins
         nb = b - a
         # the same float operations as the keys were made with, so floors agree exactly
-        fx = self.xs[a:b] - self.origin_m[0]
-        fx *= self.scale[0]
-        fx -= np.floor(fx)  # position inside the column, units of r_cut, [0, 1)
-        fy = self.ys[a:b] - self.origin_m[1]
-        fy *= self.scale[1]
-        fy -= np.floor(fy)
-        pos = self.zs[a:b] - self.origin_m[2]
-        pos *= self.scale[2]  # z in bins
-        pos -= np.floor(pos)
-        pos += self.keys[a:b]
+        f = self.xyz[:, a:b] - self.origin_m[:, None]
+        f *= self.scale[:, None]
+        f -= np.floor(f)  # position inside the cell: x, y in units of r_cut, z in bins
+        pos = f[2] + self.keys[a:b]  # key-space position: key + fraction of the z bin
         rc = 1.0 + 1e-7  # windows a hair wide (units of r_cut); the exact cut is on |q_ij|
-        # squared distance (units of r_cut^2) to the columns (0,+1), (+1,-1), (+1,0), (+1,+1)
-        gx = 1.0 - fx
-        gx *= gx
-        t = np.empty((4, nb))
-        np.subtract(1.0, fy, out=t[0])
-        t[0] *= t[0]
-        np.multiply(fy, fy, out=t[1])
-        t[1] += gx
-        t[2] = gx
-        np.add(t[0], gx, out=t[3])
+        # squared distance (units of r_cut^2) to the columns (0,+1), (+1,-1), (+1,0), (+1,+1):
+        # rows of _TO_COLUMNS @ [(1 - fx)^2, (1 - fy)^2, fy^2]
+        g = np.empty((3, nb))
+        np.subtract(1.0, f[:2], out=g[:2])
+        g[2] = f[1]
+        g *= g
+        t = _TO_COLUMNS @ g
         np.subtract(rc * rc, t, out=t)
         w = np.sqrt(np.abs(t))
         np.copysign(w, t, out=w)  # negative: column out of reach, its run comes out empty
@@ -177,24 +198,23 @@ class CellList:
         # expand the runs slot by slot: the k-th vehicle of every run at least k + 1 long
         # (cheaper than np.repeat over 5 short runs per vehicle)
         live = np.flatnonzero(cnt_f > 0)
-        js, iv = [lo_f[live]], [vehicle[live]]
         left = cnt_f[live]
-        k = 1
-        while True:
-            more = np.flatnonzero(left > k)
-            if more.size == 0:
-                break
-            live, left = live[more], left[more]
-            jk = lo_f[live]
-            jk += k
-            js.append(jk)
-            iv.append(vehicle[live])
-            k += 1
-        j = np.concatenate(js)
-        i = np.concatenate(iv)
-        total = int(j.size)
+        total = int(left.sum())
         if total == 0:
             return None, 0
+        j = np.empty(total, dtype=np.intp)
+        i = np.empty(total, dtype=np.intp)
+        np.take(lo_f, live, out=j[: live.size])
+        np.take(vehicle, live, out=i[: live.size])
+        at, k = live.size, 1
+        while at < total:
+            more = np.flatnonzero(left > k)
+            live, left = live[more], left[more]
+            end = at + live.size
+            np.take(lo_f, live, out=j[at:end])
+            j[at:end] += k
+            np.take(vehicle, live, out=i[at:end])
+            at, k = end, k + 1
         dx = self.xs[i]
         dx -= self.xs[j]
         dy = self.ys[i]
@@ -292,9 +312,7 @@ def build_cell_list(
         ident = np.arange(n, dtype=np.intp)
         none = np.zeros((2, 0), dtype=np.intp)
         zero = np.zeros(3)
-        return CellList(
-            r_cut, ident, qt[0], qt[1], qt[2], ident, ident, zero, zero, 1, 1, s, 1, none
-        )
+        return CellList(r_cut, ident, qt, ident, ident, zero, zero, 1, 1, s, 1, none)
     # grid origin: column 0 at the lowest x, row 1 at the lowest y (room for the row below),
     # z bin s + 1 at the lowest z (room for windows reaching r_cut below it)
     origin = qt.min(axis=1) - np.array([0.0, h, (s + 1) * hz])
@@ -317,16 +335,19 @@ def build_cell_list(
     key += iy
     key *= nz
     key += iz
-    # unique keys (index as tie-break) make the sorted order independent of the sort algorithm
-    order: IntArray = np.argsort(key * n + np.arange(n, dtype=np.intp))
+    # ties broken by index, so the order does not depend on the sort algorithm numpy picks:
+    # a stable radix sort while keys fit 16 bits (3x faster), else unique composite keys
+    order: IntArray
+    if nx * ny * nz <= 65536:
+        order = np.argsort(key.astype(np.uint16), kind="stable")
+    else:
+        order = np.argsort(key * n + np.arange(n, dtype=np.intp))
     xyz = np.take(qt, order, axis=1)
     ncell = nx * ny * nz
     ks = key[order]
     start = np.zeros(ncell + 1, dtype=np.intp)
     np.cumsum(np.bincount(ks, minlength=ncell), out=start[1:])
-    return CellList(
-        r_cut, order, xyz[0], xyz[1], xyz[2], ks, start, origin, scale, ny, nz, s, block_candidates
-    )
+    return CellList(r_cut, order, xyz, ks, start, origin, scale, ny, nz, s, block_candidates)
 
 
 def _kdtree_cell_list(q: FloatArray, r_cut_m: float, z_bins: int) -> CellList:
@@ -337,7 +358,7 @@ def _kdtree_cell_list(q: FloatArray, r_cut_m: float, z_bins: int) -> CellList:
     qt = np.ascontiguousarray(q.T)
     zero = np.zeros(3)
     return CellList(
-        r_cut_m, ident, qt[0], qt[1], qt[2], ident, ident, zero, zero, 1, 1, z_bins, 1,
+        r_cut_m, ident, qt, ident, ident, zero, zero, 1, 1, z_bins, 1,
         pairs.T.copy(),
     )  # fmt: skip
 

@@ -141,19 +141,26 @@ def pair_weight(r2_m2: ArrayLike, link: Link, gradient: Gradient = "true") -> Fl
     for coincident vehicles (q = 0, where it is undefined). w <= 0: the force on i,
     ``-w q_ij``, points from j to i (repulsion).
     """
-    r2 = np.asarray(r2_m2, dtype=np.float64)
-    s = np.sqrt(1.0 + link.eps * r2)
-    sig = r2 / (s + 1.0)
-    ph = np.tanh(np.minimum(sig - link.d_hat_m, 0.0))
+    if gradient not in ("true", "printed"):
+        raise ValueError(f"gradient must be 'true' or 'printed', got {gradient!r}")
+    given = np.asarray(r2_m2, dtype=np.float64)
+    r2 = given.reshape(-1)
+    s = r2 * link.eps
+    s += 1.0
+    np.sqrt(s, out=s)  # sqrt(1 + eps r^2)
+    ph = s + 1.0
+    np.divide(r2, ph, out=ph)  # ||q||_s = r^2 / (sqrt(1 + eps r^2) + 1), no cancellation
+    den = link.eps * ph if gradient == "printed" else s  # printed: sqrt(1 + eps r^2) - 1
+    ph -= link.d_hat_m
+    np.minimum(ph, 0.0, out=ph)
+    np.tanh(ph, out=ph)  # phi(||q||_s), in place
     if gradient == "true":
-        out: FloatArray = ph / s
+        ph /= s
+        out: FloatArray = ph.reshape(given.shape)
         return out
-    if gradient == "printed":
-        den = link.eps * sig  # = sqrt(1 + eps r^2) - 1 without cancellation
-        safe = np.where(den > 0.0, den, 1.0)
-        out = np.where(den > 0.0, ph / safe, 0.0)
-        return out
-    raise ValueError(f"gradient must be 'true' or 'printed', got {gradient!r}")
+    safe = np.where(den > 0.0, den, 1.0)
+    out = np.where(den > 0.0, ph / safe, 0.0).reshape(given.shape)
+    return out
 
 
 def wall_acceleration(q_m: ArrayLike, link: Link) -> FloatArray:
@@ -161,8 +168,7 @@ def wall_acceleration(q_m: ArrayLike, link: Link) -> FloatArray:
     unit, offsets = wall_planes(link)
     x = offsets - np.asarray(q_m, dtype=np.float64) @ unit.T
     x -= link.d_hat_b_m
-    near = x < 0.0  # only vehicles inside a wall's layer feel it: tanh only there
-    ph = np.zeros_like(x)
-    np.tanh(x, out=ph, where=near)
-    out: FloatArray = ph @ unit
+    np.minimum(x, 0.0, out=x)
+    np.tanh(x, out=x)  # (a masked tanh is slower: it loses the SIMD loop)
+    out: FloatArray = x @ unit
     return out

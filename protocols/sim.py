@@ -3,8 +3,10 @@
 ``step`` advances (q, p) by one classical RK4 step; ``simulate`` runs a fixed group for a
 duration and records H, its parts and the dissipated energy ``K int sum |p_i - v_hat|^2 dt``,
 which RK4 integrates alongside the state from the same four stages. With the true gradient,
-``H(t) - H(0) + dissipated(t)`` stays at the integrator's error (measured in
-tests/protocols/test_sim.py and test_energy.py); with the printed q_hat it does not.
+``H(t) - H(0) + dissipated(t)`` stays at the integrator's error: for a 6-vehicle cluster over
+60 s, 7e-7 of H(0) at dt = 5 ms, 1.8e-6 at 10 ms, 5e-6 at 20 ms (second order, not fourth:
+psi'' jumps at ||q||_s = d_hat). With the printed q_hat it is 1.6e-2
+(tests/protocols/test_energy.py).
 
 No clock, no global state, no randomness inside: equal inputs give equal bits. Random
 initial states come from :func:`random_states` with an explicit seed.

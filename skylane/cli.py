@@ -18,11 +18,13 @@ from protocols.errors import LinkInfeasible, ProtocolRejected
 
 # name -> "module:attribute" of a click command or group
 COMMANDS: dict[str, str] = {
+    "capacity": "skylane.cmd_capacity:capacity",
     "ground": "skylane.cmd_ground:ground",
     "keys": "skylane.cmd_keys:keys",
     "link": "skylane.cmd_link:link",
     "sitl": "skylane.cmd_sitl:sitl",
     "onboard": "skylane.cmd_onboard:onboard",
+    "demo": "skylane.cmd_demo:demo",
     "protocol": "skylane.cmd_protocol:protocol",
 }
 

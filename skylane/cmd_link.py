@@ -62,7 +62,7 @@ class LinkReport:
             "m_max": self.m_max,
             "certified_per_hour": self.certified_per_hour,
             "best": {
-                "period_s": self.best_period_s,
+                "period_s": self.best_period_s if self.best_m > 0 else None,
                 "m_max": self.best_m,
                 "per_hour": self.best_per_hour,
             },
@@ -107,9 +107,7 @@ def report_link(link: Link, *, trials: int, seed: int, entry_speed_error_mps: fl
     )
 
 
-def junction_reports(
-    network: Network, reports: dict[str, LinkReport]
-) -> list[dict[str, Any]]:
+def junction_reports(network: Network, reports: dict[str, LinkReport]) -> list[dict[str, Any]]:
     """Transition kappa, gamma, M_max and verdict for every junction of ``network``."""
     out = []
     for up_id, down_id in network.junctions:
@@ -131,6 +129,7 @@ def junction_reports(
                 "gamma": tr.gamma,
                 "m_max": tr.m_max,
                 "verdict": tr.verdict,
+                "ramps_needed": tr.ramps_needed,
                 "suggested_v_hat_mps": (
                     None if tr.suggested_v_hat_mps is None else list(tr.suggested_v_hat_mps)
                 ),
@@ -141,14 +140,10 @@ def junction_reports(
 
 def _load(path: Path) -> Network:
     """A network, or a one-link network for a link file (decided by the document's schema)."""
-    try:
-        schema = json.loads(path.read_text(encoding="utf-8")).get("schema")
-    except (OSError, ValueError, AttributeError):
-        schema = None  # let the loader produce the precise error
-    if schema == "skylane.network/1":
-        return protocols.load_network(path)
-    link = protocols.load_link(path)
-    return Network(name=link.network, links={link.link_id: link})
+    doc = protocols.load_document(path)
+    if isinstance(doc, Network):
+        return doc
+    return Network(name=doc.network, links={doc.link_id: doc})
 
 
 def _fmt(x: float, digits: int = 4) -> str:
@@ -164,7 +159,8 @@ def _print_tables(
         t.add_column("quantity")
         t.add_column("computed", justify="right")
         t.add_column("paper prints", justify="right")
-        t.add_column("why they differ")
+        t.add_column("note")
+        notes: list[str] = []
         for key, label in (
             ("c1_star", "c1* = psi(||d_min||_s)"),
             ("c2_star", "c2* = 1/2 v_tilde^2"),
@@ -172,11 +168,14 @@ def _print_tables(
             ("c_star", "c* = min(c1*, c2*, c3*)"),
         ):
             printed = c.printed.get(key)
+            explanation = c.explanations.get(key, "")
+            if explanation:
+                notes.append(explanation)
             t.add_row(
                 label,
                 _fmt(getattr(c, key)),
                 "-" if printed is None else _fmt(printed),
-                c.explanations.get(key, ""),
+                f"[{len(notes)}]" if explanation else "",
             )
         t.add_row("r* (m)", _fmt(c.r_star_m, 3), "", "equilibrium spacing ||q||_s = d_hat")
         lam = rep.lam
@@ -184,15 +183,15 @@ def _print_tables(
             "lambda (s)",
             _fmt(lam.max_s, 3),
             "",
-            f"max over {lam.trials} trials; p90 {_fmt(lam.p90_s, 3)}, median {_fmt(lam.median_s, 3)}",
+            f"max of {lam.trials} trials; p90 {_fmt(lam.p90_s, 3)}, median {_fmt(lam.median_s, 3)}",
         )
         t.add_row(
             f"M_max at T = {rep.link.entry_period_s:g} s",
             str(rep.m_max),
-            "2",
+            "2 (Table 1)",
             f"kappa = {rep.kappa:g}, gamma = {rep.gamma:g}",
         )
-        t.add_row("certified sUAS/hour", _fmt(rep.certified_per_hour, 1), "360", "")
+        t.add_row("certified sUAS/hour", _fmt(rep.certified_per_hour, 1), "360 (Table 1)", "")
         t.add_row(
             "best T",
             f"{_fmt(rep.best_period_s, 1)} s",
@@ -200,6 +199,8 @@ def _print_tables(
             f"M = {rep.best_m}: {_fmt(rep.best_per_hour, 1)} sUAS/hour",
         )
         console.print(t)
+        for number, note in enumerate(notes, start=1):
+            console.print(f"  [{number}] {note}", highlight=False, markup=False)
     if junctions:
         jt = Table(title="junctions")
         for col in ("from", "to", "kappa", "gamma", "M_max", "verdict", "suggested v_hat (m/s)"):
@@ -251,9 +252,7 @@ def check(file: Path, as_json: bool, trials: int, seed: int, entry_speed_error_m
     """
     network = _load(file)
     reports = {
-        lid: report_link(
-            lnk, trials=trials, seed=seed, entry_speed_error_mps=entry_speed_error_mps
-        )
+        lid: report_link(lnk, trials=trials, seed=seed, entry_speed_error_mps=entry_speed_error_mps)
         for lid, lnk in network.links.items()
     }
     junctions = junction_reports(network, reports)

@@ -37,8 +37,10 @@ _KEYS: dict[str, tuple[str, str]] = {
     "failsafe-action": ("failsafe_action", "action"),
     "exit-action": ("exit_action", "action"),
     "require-source": ("required_sources", "sources"),
+    "require-admission": ("require_admission", "bool"),
     "rate-hz": ("rate_hz", "float"),
-    "heartbeat-timeout": ("heartbeat_timeout_s", "float"),
+    "connect-timeout-s": ("connect_timeout_s", "float"),
+    "heartbeat-timeout": ("connect_timeout_s", "float"),  # older name of connect-timeout-s
     "lead": ("lead_s", "float"),
     "bank-max-deg": ("bank_max_deg", "float"),
 }
@@ -81,10 +83,16 @@ def _convert(key: str, value: Any, where: str) -> Any:
                 raise ValueError(f"sources are {SOURCES}")
             return tuple(items)
         if kind == "float":
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise ValueError(f"must be a number, got {type(value).__name__}")
             number = float(value)
             if not number > 0:
                 raise ValueError("must be positive")
             return number
+        if kind == "bool":
+            if not isinstance(value, bool):
+                raise ValueError("must be true or false")
+            return value
         if kind == "negbool":
             if not isinstance(value, bool):
                 raise ValueError("must be true or false")
@@ -124,14 +132,24 @@ def _convert(key: str, value: Any, where: str) -> Any:
               "the last link's exit (default loiter).")  # fmt: skip
 @click.option("--require-source", multiple=True, type=click.Choice(SOURCES), help="A neighbour "
               "source that must stay alive, else failsafe (repeatable).")  # fmt: skip
+@click.option("--require-admission", is_flag=True, default=None, help="Ask the ground for "
+              "an entry slot (admission/<link>) and wait for it before entering.")  # fmt: skip
 @click.option("--rate-hz", type=float, help="Step rate when no telemetry arrives, Hz (default 10); "
               "with telemetry it steps on each GLOBAL_POSITION_INT (20 Hz).")  # fmt: skip
-@click.option("--heartbeat-timeout", type=float, help="Seconds to wait for the autopilot's "
-              "first HEARTBEAT (default 10).")  # fmt: skip
+@click.option("--connect-timeout-s", type=float, help="Seconds to wait for the autopilot's "
+              "first HEARTBEAT on --mavlink, and for a Zenoh peer or router on --zenoh-connect "
+              "(default 10); else one line and exit 2.")  # fmt: skip
+@click.option("--heartbeat-timeout", type=float, hidden=True, help="Older name of "
+              "--connect-timeout-s.")  # fmt: skip
 @click.option("--lead", type=float, help="Setpoint lead time in seconds (default 1).")
 @click.option("--bank-max-deg", type=float, help="Fixed-wing bank limit, deg (default 45).")
 def onboard(config_path: str | None, **flags: Any) -> None:
-    """Fly the link protocols of a route through one autopilot (companion computer)."""
+    """Fly the link protocols of a route through one autopilot (companion computer).
+
+    Every option can also be set in the --config TOML file under its long-flag name
+    (mavlink = "udpin://0.0.0.0:14540", zenoh-connect = ["tcp/10.0.0.1:7447"]); flags given
+    on the command line win. A bad config or an unreachable endpoint is one line, exit 2.
+    """
     values: dict[str, Any] = {}
     if config_path:
         for key, value in _from_toml(config_path).items():

@@ -149,7 +149,14 @@ def test_station_answers_unknown_links_and_bad_requests(demo_network) -> None:
     assert bad["granted"] is False and "no state known" in bad["reason"]
     good = json.loads(
         st.on_admission(
-            "F1", json.dumps({"vehicle": "a", "q_m": [[0, 0, 0]], "p_mps": [[20, 0, 0]]}).encode()
+            "F1",
+            json.dumps(
+                {
+                    "vehicle": "a",
+                    "q_m": [[0, 0, 0]],
+                    "p_mps": [demo_network.links["F1"].v_hat_mps.tolist()],
+                }
+            ).encode(),
         )
     )
     assert good["granted"] is True and good["slot_unix_s"] == 1e9

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 import pytest
@@ -53,15 +54,76 @@ def test_unreachable_endpoint_is_one_line_exit_2(tmp_path: Path) -> None:
     """Nothing answers on the port: no HEARTBEAT within the timeout; flags override TOML."""
     path = tmp_path / "onboard.toml"
     path.write_text('mavlink = "udpout://127.0.0.1:9"\nvehicle = "uav1"\nnetwork = "n"\n'
-                    'heartbeat-timeout = 30\n')  # fmt: skip
+                    'connect-timeout-s = 30\n')  # fmt: skip
     proc = subprocess.run(
         [sys.executable, "-m", "skylane", "onboard", "--config", str(path), "--no-zenoh",
-         "--heartbeat-timeout", "0.5"],
+         "--connect-timeout-s", "0.5"],
         capture_output=True, text=True, timeout=50,
     )  # fmt: skip
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()
-    assert lines == ["skylane: no autopilot HEARTBEAT on udpout://127.0.0.1:9 within 0.5 s"]
+    assert lines == [
+        "skylane: no autopilot HEARTBEAT on --mavlink udpout://127.0.0.1:9 within 0.5 s "
+        "(is the autopilot running and sending to this endpoint?)"
+    ]
+
+
+@pytest.mark.timeout(60)
+def test_unreachable_zenoh_endpoint_is_one_line_exit_2(
+    free_port, fake_autopilot, capsys: pytest.CaptureFixture[str]
+) -> None:  # type: ignore[no-untyped-def]
+    """The autopilot answers, but nobody listens at --zenoh-connect: one line, exit 2."""
+    mport, zport = free_port(), free_port()
+    fake = fake_autopilot(mav_type=2, autopilot=3, custom_mode=5)  # an ArduCopter
+    fake.connect_to(mport)
+    stop = threading.Event()
+
+    def pump() -> None:
+        while not stop.wait(0.05):
+            fake.pump()
+
+    thread = threading.Thread(target=pump, daemon=True)
+    thread.start()
+    try:
+        argv = ["onboard", "--mavlink", f"udpin://127.0.0.1:{mport}", "--vehicle", "uav1",
+                "--network", "n", "--zenoh-connect", f"tcp/127.0.0.1:{zport}",
+                "--connect-timeout-s", "1"]  # fmt: skip
+        status = main(argv)
+        stop.set()
+        thread.join()
+        fake.pump()
+        # the MAVLink side was met (streams requested): it is Zenoh that failed
+        assert fake.of_type("COMMAND_LONG")
+    finally:
+        stop.set()
+        fake.close()
+    assert status == 2
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("skylane:")]
+    assert err == [
+        f"skylane: no Zenoh peer or router reachable at tcp/127.0.0.1:{zport} within 1 s "
+        "(--zenoh-connect; is the ground or a router running there?)"
+    ]
+
+
+@pytest.mark.parametrize(
+    ("toml", "needle"),
+    [
+        ('rate-hz = "fast"', "rate-hz: must be a number, got str"),
+        ("connect-timeout-s = true", "connect-timeout-s: must be a number, got bool"),
+        ("zenoh-connect = [1, 2]", "zenoh-connect: must be a string or a list of strings"),
+        ('no-zenoh = "yes"', "no-zenoh: must be true or false"),
+        ('autopilot = "glider"', "autopilot:"),
+        ("[mavlink]\nurl = 1", "mavlink: must be a non-empty string"),
+    ],
+)
+def test_wrong_types_in_config_are_one_line_exit_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], toml: str, needle: str
+) -> None:
+    path = tmp_path / "onboard.toml"
+    path.write_text(toml)
+    assert main(["onboard", "--config", str(path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert needle in err and "\n" not in err
 
 
 def test_bad_endpoint_url(capsys: pytest.CaptureFixture[str]) -> None:

@@ -319,3 +319,27 @@ def test_step_is_pure(make_doc) -> None:  # type: ignore[no-untyped-def]
 
 
 Make = Callable[..., dict[str, Any]]
+
+
+def test_admission_is_requested_and_waited_for(make_doc) -> None:  # type: ignore[no-untyped-def]
+    f = Flight(config(require_grant=True), [make_doc()], "GUIDED")
+    out = f.run((-50, 2, 0), (10, 0, 0))
+    assert f.state.phase is Phase.WAITING and out.guidance is None
+    req = out.admission_request
+    assert req is not None and req.link_id == "L1"
+    assert_allclose(req.q_m, (-50, 2, 0), atol=1e-3)
+    assert_allclose(req.p_mps, (10, 0, 0), atol=1e-3)
+    assert f.run((-49, 2, 0), (10, 0, 0)).admission_request is None  # not again at once
+    for _ in range(50):
+        out = f.run((-48, 2, 0), (10, 0, 0))
+    assert f.state.phase is Phase.WAITING  # still no grant; asked again meanwhile
+    assert sum(o.admission_request is not None for o in f.outs) >= 2
+    link = f.links["L1"]
+    tel = telemetry(link, (-47, 2, 0), (10, 0, 0), f.now)
+    inputs = Inputs(
+        telemetry=tel,
+        status=AutopilotStatus(f.now, "GUIDED", True),
+        granted_links=frozenset({"L1"}),
+    )
+    f.state, out = step(f.state, inputs, f.now, f.cfg)
+    assert f.state.phase is Phase.ENTERING and out.guidance is not None

@@ -60,14 +60,17 @@ class Lockstep:
         starts: Sequence[tuple[tuple[float, float, float], float]],
         route: tuple[str, ...],
         *,
-        adsb: bool = False,
+        sensing: str = "none",
     ) -> None:
         self.links = {d["link"]: parse_link(d) for d in link_docs}
         first = self.links[route[0]]
         o = first.origin
         home = Geodesy(o.lat_deg, o.lon_deg, o.alt_m - BELOW_M)
         fl = FLAVOURS[flavour]
-        sensor = SensorConfig(rate_hz=5.0, range_m=500.0) if adsb else SensorConfig(enabled=False)
+        on = SensorConfig(rate_hz=5.0, range_m=500.0)
+        off = SensorConfig(enabled=False)
+        adsb = on if sensing == "adsb" else off
+        obstacles = on if sensing == "obstacles" else off
         specs = []
         for k, (q, speed) in enumerate(starts):
             lat, lon, alt = link_to_geodetic(np.array([q], dtype=float), first)
@@ -85,7 +88,8 @@ class Lockstep:
                     (ve, vn, 0.0),
                     heading_deg=heading,
                     on_ground=False,
-                    adsb=sensor,
+                    adsb=adsb,
+                    obstacles=obstacles,
                 )
             )
         cfg = SitlConfig(
@@ -316,14 +320,14 @@ def test_two_link_route_switches_inside_the_junction_and_converges(make_doc) -> 
 
 
 @pytest.mark.timeout(240)
-@pytest.mark.parametrize("count", [2, 10])
-def test_vehicles_entering_together_keep_separation(make_doc, count: int) -> None:  # type: ignore[no-untyped-def]
+@pytest.mark.parametrize(("count", "sensing"), [(2, "adsb"), (2, "obstacles"), (10, "adsb")])
+def test_vehicles_entering_together_keep_separation(make_doc, count: int, sensing: str) -> None:  # type: ignore[no-untyped-def]
     doc = make_doc()
     # entering together as the entry condition allows (H(0) <= c*): two abreast 6 m apart,
     # or ten in a 2 x 5 block at 10 m
     gap = 6.0 if count == 2 else 10.0
     starts = [((30.0 + gap * (k // 2), gap * ((k % 2) - 0.5), 0.0), 10.0) for k in range(count)]
-    world = Lockstep([doc], "arducopter", starts, ("L1",), adsb=True)
+    world = Lockstep([doc], "arducopter", starts, ("L1",), sensing=sensing)
     from protocols.safety import safety_constants
 
     q0 = np.array([q for q, _ in starts])
@@ -339,10 +343,25 @@ def test_vehicles_entering_together_keep_separation(make_doc, count: int) -> Non
     vel = np.array([r["vel_enu"] for r in rows])
     speeds = np.linalg.norm(vel, axis=-1)
     print(
-        f"{count} copters: min separation {min_sep.min():.2f} m, final {min_sep[-1]:.2f} m "
+        f"{count} copters ({sensing}): min separation {min_sep.min():.2f} m, "
+        f"final {min_sep[-1]:.2f} m "
         f"(r* = {link.r_star_m:.2f}), speeds {speeds.min():.2f}..{speeds.max():.2f} m/s"
     )
     assert min_sep.min() >= link.d_min_m
     assert min_sep[-1] >= link.r_star_m - 0.5  # converged (nearly) past r*
     assert speeds[20:].max() <= link.v_max_mps and speeds[20:].min() >= link.v_min_mps
     assert all(r["phase"] == [Phase.FOLLOWING] * count for r in rows[-10:])
+
+
+@pytest.mark.timeout(120)
+def test_protocol_expiry_over_mavlink_hands_back(make_doc) -> None:  # type: ignore[no-untyped-def]
+    world = Lockstep([make_doc(valid_until_unix_s=T0 + 6.0)], "arduplane", PAPER_START, ("L1",))
+    world.run(3.0, record=False)
+    runner = world.runners[0]
+    assert runner.state.phase is Phase.FOLLOWING
+    while runner.state.phase is Phase.FOLLOWING:
+        world.run(STEP_S, record=False)
+    assert runner.state.failsafe_kind == "protocol" and "expired" in runner.state.failsafe_reason
+    assert world.now() - (T0 + 6.0) <= STEP_S + 1e-9  # at the first step past the expiry
+    world.run(0.5, record=False)
+    assert world.sitl.autopilots[0].mode.name == "LOITER"

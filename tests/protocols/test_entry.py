@@ -14,6 +14,7 @@ from protocols.entry import (
     best_period,
     certified_per_hour,
     group_kappa_gamma,
+    interpolate_v_hat,
     m_max,
     transition,
 )
@@ -134,3 +135,13 @@ def test_transition_compares_v_hat_in_one_frame(paper_link: Link) -> None:
     assert raw.kappa == 0.0 and common.kappa == pytest.approx(100.0, rel=1e-6)
     assert raw.verdict.startswith("ok") and common.verdict == "needs a ramp link"
     assert common.ramps_needed is not None and common.ramps_needed > 1
+
+
+def test_ramp_velocities_turn_along_the_great_circle() -> None:
+    assert_allclose(interpolate_v_hat([14.0, 0, 0], [10.0, 0, 0], 0.5), [12.0, 0.0, 0.0])
+    mid = interpolate_v_hat([10.0, 0, 0], [0, 10.0, 0], 0.5)  # a turn keeps its speed
+    assert_allclose(mid, [10 / np.sqrt(2), 10 / np.sqrt(2), 0.0])
+    back = interpolate_v_hat([10.0, 0, 0], [-20.0, 0, 0], 0.5)  # reversal: via a perpendicular
+    assert np.linalg.norm(back) == pytest.approx(15.0) and abs(back[0]) < 1e-9
+    assert_allclose(interpolate_v_hat([3.0, 4, 0], [0, 0, 7.0], 0.0), [3, 4, 0], atol=1e-12)
+    assert_allclose(interpolate_v_hat([3.0, 4, 0], [0, 0, 7.0], 1.0), [0, 0, 7], atol=1e-12)

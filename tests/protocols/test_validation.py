@@ -237,7 +237,8 @@ def test_network_demo_round_trips_and_has_the_required_shapes() -> None:
         if b2 == b and speeds[a] > speeds[b] > speeds[c]
     ]
     assert ramps, "a fast -> ramp -> slow chain"
-    assert any(speeds[a] / speeds[c] >= 2 for a, _, c in ramps)
+    direct = [(a, b) for a, b in net.junctions if speeds[a] - speeds[b] >= 4.0]
+    assert direct, "a fast -> slow junction without a ramp (link check flags it)"
     assert len({link.origin for link in net.links.values()}) >= 2
     assert len({link.yaw_deg for link in net.links.values()}) >= 2
 

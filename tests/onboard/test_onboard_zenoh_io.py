@@ -143,3 +143,41 @@ def test_late_joiner_gets_protocol_and_route_and_exchanges_states(make_doc, free
         for e in entities:
             e.undeclare()
         ground.close()
+
+
+@pytest.mark.timeout(60)
+def test_admission_request_and_grant(free_port) -> None:  # type: ignore[no-untyped-def]
+    from onboard.types import AdmissionRequest
+
+    port = free_port()
+    ground = zenoh.open(make_config(listen=[f"tcp/127.0.0.1:{port}"]))
+    asked: list[dict[str, Any]] = []
+
+    def answer(query: Any) -> None:
+        req = json.loads(query.payload.to_bytes())
+        asked.append(req)
+        link = str(query.key_expr).split("/")[-1]
+        decision = {
+            "schema": "skylane.admission/1",
+            "granted": link == "L1",
+            "slot_unix_s": 100.0,
+            "reason": "ok" if link == "L1" else "full",
+            "link": link,
+            "vehicles": [req["vehicle"]],
+        }
+        query.reply(str(query.key_expr), json.dumps(decision))
+
+    q = ground.declare_queryable(f"skylane/{NET}/admission/*", answer)
+    try:
+        with ZenohIO(NET, "uav1", connect=[f"tcp/127.0.0.1:{port}"], clock=time.time) as zio:
+            _wait(lambda: zio.drain()[3] is not None)  # connected
+            zio.request_admission(AdmissionRequest("L1", (-5.0, 1.0, 0.0), (10.0, 0.0, 0.0)))
+            zio.request_admission(AdmissionRequest("L2", (0.0, 0.0, 0.0), (10.0, 0.0, 0.0)))
+            _wait(lambda: zio.granted(100.0))
+            assert zio.granted(100.0) == frozenset({"L1"})
+            assert zio.granted(99.0) == frozenset()  # the slot has not begun
+            _wait(lambda: len(asked) == 2)
+            assert asked[0]["vehicle"] == "uav1" and asked[0]["q_m"] == [[-5.0, 1.0, 0.0]]
+    finally:
+        q.undeclare()
+        ground.close()

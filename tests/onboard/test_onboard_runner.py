@@ -1,7 +1,7 @@
 """The runner end to end over real UDP and a Zenoh peer, against a fake autopilot double.
 
-(The SITL tests in test_sitl_closed_loop.py fly the real emulation; this one pins the wiring:
-streams requested, GUIDED asked before setpoints, state published, pilot takeover honoured.)
+(test_sitl_lockstep.py and test_sitl_udp_zenoh.py fly the real emulation; this one pins the
+wiring: streams requested, GUIDED asked before setpoints, state published, pilot takeover.)
 """
 
 from __future__ import annotations
@@ -69,7 +69,7 @@ def test_runner_flies_a_copter_and_yields_to_the_pilot(make_doc, free_port, fake
         network="purdue-demo",
         route=("L1",),
         zenoh_connect=(f"tcp/127.0.0.1:{zport}",),
-        heartbeat_timeout_s=10.0,
+        connect_timeout_s=10.0,
     )
 
     async def scenario() -> None:
