@@ -5,7 +5,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint typecheck pytest bench clean
+.PHONY: demo test lint typecheck pytest bench fuzz clean
 
 $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "skylane needs Python 3.11 or newer, found " + sys.version.split()[0])'
@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml
 	@touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/skylane link check examples/paper-link.json
+	$(BIN)/skylane demo --out demo-out
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
@@ -29,8 +29,17 @@ pytest: $(STAMP)
 
 test: lint typecheck pytest
 
+# The long fuzz runs: 10^4 examples per protocol-document property, 10^5 MAVLink frames.
+fuzz: $(STAMP)
+	SKYLANE_FUZZ=long $(BIN)/python -m pytest -q -p no:cacheprovider \
+		tests/protocols/test_fuzz_protocols.py tests/sitl/test_fuzz.py
+
 bench: $(STAMP)
 	$(BIN)/python benchmarks/apf.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache
+
+# the real ArduPilot / PX4 SITL flights only (skipped without the firmware folder)
+test-real: $(STAMP)
+	SKYLANE_REAL_FLIGHTS=1 $(BIN)/python -m pytest -q -m real_autopilot tests/real

@@ -15,6 +15,7 @@ from typing import Any
 
 from protocols import Link, Network, Problem, ProtocolRejected, link_to_document, parse_link
 from protocols.geometry import junction_problems
+from protocols.signing import Signer
 
 from . import keys
 from .network import route_document, route_problems
@@ -22,12 +23,16 @@ from .network import route_document, route_problems
 Publication = tuple[str, bytes]
 
 
-def protocol_bytes(link: Link) -> bytes:
-    """The payload published for ``link``: its ``skylane.link/1`` document, canonical JSON.
+def protocol_bytes(link: Link, signer: Signer | None = None) -> bytes:
+    """The payload published for ``link``.
 
-    Keys sorted, no whitespace, so the bytes are a function of the link alone; a signed
-    envelope (design.md section 3) will wrap exactly these bytes.
+    Without a signer: its ``skylane.link/1`` document as JSON with sorted keys and no
+    whitespace, so the bytes are a function of the link alone. With one (``skylane ground
+    --key``): the canonical bytes of its signed ``skylane.signed/1`` envelope
+    (:meth:`protocols.signing.Signer.encode`, docs/signing.md).
     """
+    if signer is not None:
+        return signer.encode(link)
     doc = link_to_document(link)
     return json.dumps(doc, sort_keys=True, separators=(",", ":"), allow_nan=False).encode()
 
@@ -48,7 +53,9 @@ class Broadcaster:
     routes : mapping of vehicle id to link ids, optional
         Validated routes (:func:`ground.network.parse_routes`).
     encode : callable, optional
-        Link -> bytes to publish; :func:`protocol_bytes` unless a signer is given.
+        Link -> bytes to publish; :func:`protocol_bytes` (with ``signer``) if not given.
+    signer : Signer, optional
+        Sign every protocol published (``skylane ground --key``).
     """
 
     def __init__(
@@ -56,12 +63,16 @@ class Broadcaster:
         network: Network,
         routes: Mapping[str, Sequence[str]] | None = None,
         *,
-        encode: Callable[[Link], bytes] = protocol_bytes,
+        encode: Callable[[Link], bytes] | None = None,
+        signer: Signer | None = None,
     ) -> None:
         self._network = network
         self._links: dict[str, Link] = dict(network.links)
-        self._encode = encode
-        self._payloads: dict[str, bytes] = {lid: encode(lk) for lid, lk in self._links.items()}
+        self.signer = signer
+        self._encode = encode or (lambda link: protocol_bytes(link, signer))
+        self._payloads: dict[str, bytes] = {
+            lid: self._encode(lk) for lid, lk in self._links.items()
+        }
         self._routes: dict[str, tuple[tuple[str, ...], int]] = {}
         for vehicle, links in (routes or {}).items():
             self.set_route(vehicle, links)

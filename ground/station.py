@@ -16,6 +16,7 @@ from typing import Any
 from protocols import Link, Network, Problem, ProtocolRejected, link_to_document, parse_link
 from protocols.lam import estimate_lambda
 from protocols.safety import safety_constants
+from protocols.signing import Signer
 from protocols.wire import decode
 
 from . import keys
@@ -58,6 +59,8 @@ class GroundStation:
     monitor_config : MonitorConfig, optional
     lead_s : float
         Least time from a grant to its slot.
+    signer : Signer, optional
+        Signs every protocol the ground publishes (``skylane ground --key``).
     """
 
     def __init__(
@@ -70,6 +73,7 @@ class GroundStation:
         c_star_for: Callable[[Link], float] = c_star_of,
         monitor_config: MonitorConfig | None = None,
         lead_s: float = 0.0,
+        signer: Signer | None = None,
     ) -> None:
         self._lock = threading.RLock()
         self._clock = clock
@@ -77,7 +81,7 @@ class GroundStation:
         self._c_star_for = c_star_for
         self._cache: dict[str, tuple[float, float]] = {}
         self.lead_s = lead_s
-        self.broadcaster = Broadcaster(network, routes)
+        self.broadcaster = Broadcaster(network, routes, signer=signer)
         self.monitor = Monitor(network.links, monitor_config)
         self.admissions: dict[str, Admission] = {}
         self.dropped_states = 0

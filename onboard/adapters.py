@@ -160,6 +160,11 @@ class Adapter:
     trim_step_mps, trim_interval_s : float
         PX4 fixed-wing: FW_AIRSPD_TRIM is re-sent when it changes by at least the step, at
         most once per interval.
+    px4_mc_drag_ff_per_s : float
+        PX4 multicopter: horizontal acceleration feed-forward per m/s of commanded velocity.
+        The real PX4 v1.16 (SIH quad) settles at ~75 % of a velocity command within 3 s and
+        creeps up over ~10 s on its integrator (drag against a P loop); a feed-forward of
+        0.8 /s x the command cancels the drag: 97 % within 1.5 s (docs/real-autopilots.md).
     """
 
     kind: AutopilotKind
@@ -169,6 +174,7 @@ class Adapter:
     carrot_min_m: float = 60.0
     trim_step_mps: float = 0.25
     trim_interval_s: float = 1.0
+    px4_mc_drag_ff_per_s: float = 0.8
 
     @property
     def setpoint_period_s(self) -> float:
@@ -202,11 +208,13 @@ class Adapter:
         """The commands for one step of guidance, and the updated memo."""
         if self.kind is AutopilotKind.ARDUPLANE:
             return self._arduplane(guidance, telemetry), memo
-        if self.kind in (AutopilotKind.ARDUCOPTER, AutopilotKind.PX4_MC):
+        if self.kind is AutopilotKind.ARDUCOPTER:
             target = PositionTargetLocalNed(
                 TYPE_MASK_VEL_ACCEL, guidance.vel_ned_mps, guidance.accel_ned_mps2
             )
             return (target,), memo
+        if self.kind is AutopilotKind.PX4_MC:
+            return (self._px4_multicopter(guidance),), memo
         return self._px4_fixed_wing(guidance, telemetry, memo)
 
     def _arduplane(
@@ -233,6 +241,14 @@ class Adapter:
                 param2=heading,
                 param3=lat_accel,
             ),
+        )
+
+    def _px4_multicopter(self, g: Guidance) -> PositionTargetLocalNed:
+        """Velocity + acceleration, the horizontal acceleration plus the drag feed-forward."""
+        (vn, ve, _), (an, ae, ad) = g.vel_ned_mps, g.accel_ned_mps2
+        k = self.px4_mc_drag_ff_per_s
+        return PositionTargetLocalNed(
+            TYPE_MASK_VEL_ACCEL, g.vel_ned_mps, (an + k * vn, ae + k * ve, ad)
         )
 
     def _px4_fixed_wing(

@@ -117,6 +117,22 @@ def initial_state(config: ExecutorConfig) -> ExecutorState:
     return ExecutorState(route=config.route)
 
 
+_STATE_FIELDS = frozenset(ExecutorState.__dataclass_fields__)
+
+
+def _evolve(state: ExecutorState, **changes: object) -> ExecutorState:
+    """``dataclasses.replace`` for the state, without its per-call field introspection (the
+    state has no ``__post_init__``, so copying the fields is the same); runs every step."""
+    unknown = changes.keys() - _STATE_FIELDS
+    if unknown:
+        raise TypeError(f"ExecutorState has no field {sorted(unknown)}")
+    new = object.__new__(ExecutorState)
+    fields = new.__dict__
+    fields.update(state.__dict__)
+    fields.update(changes)
+    return new
+
+
 def _absorb(
     state: ExecutorState, inputs: Inputs, now_s: float, config: ExecutorConfig
 ) -> tuple[ExecutorState, list[LogLine], list[Alert]]:
@@ -157,7 +173,7 @@ def _absorb(
         last_refusal = f"command {ack.command} refused with MAV_RESULT {ack.result}"
         log.append(LogLine(ack.t_s, "warning", last_refusal))
         alerts.append(Alert(ack.t_s, "command", last_refusal))
-    new = replace(
+    new = _evolve(
         state,
         cache=cache,
         neighbours=table,
@@ -390,7 +406,7 @@ def _commanding(
         speed_ref_mps=state.speed_ref_mps if fresh else None,
         dt_s=now_s - state.guidance_s if fresh and state.guidance_s is not None else 0.0,
     )
-    state = replace(state, speed_ref_mps=guidance.speed_mps, guidance_s=now_s)
+    state = _evolve(state, speed_ref_mps=guidance.speed_mps, guidance_s=now_s)
     state, mode_request, send = _engagement(state, now_s, config, engage_mode, log)
     q_t = (float(q[0]), float(q[1]), float(q[2]))
     p_t = (float(p[0]), float(p[1]), float(p[2]))

@@ -15,7 +15,7 @@ import numpy as np
 from onboard.types import Guidance, OwnTelemetry, SpeedEnvelope
 from protocols.apf import acceleration_for
 from protocols.frames import (
-    geodetic_to_link,
+    enu_from_link_rotation,
     heading_deg_from_theta,
     ned_to_link_vectors,
 )
@@ -104,13 +104,60 @@ def ned_to_link_rotation(telemetry: OwnTelemetry, link: Link) -> FloatArray:
     return rot
 
 
+# WGS-84, as pymap3d's default ellipsoid
+_WGS84_A_M = 6378137.0
+_WGS84_B_M = 6356752.31424518
+_WGS84_B2_A2 = (_WGS84_B_M / _WGS84_A_M) ** 2
+
+
+def _ecef_m(lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, float, float]:
+    """pymap3d.geodetic2ecef (WGS-84) for one point, on floats (no arrays, no Ellipsoid)."""
+    lat, lon = math.radians(lat_deg), math.radians(lon_deg)
+    cos_lat, sin_lat = math.cos(lat), math.sin(lat)
+    n = _WGS84_A_M**2 / math.hypot(_WGS84_A_M * cos_lat, _WGS84_B_M * sin_lat)
+    return (
+        (n + alt_m) * cos_lat * math.cos(lon),
+        (n + alt_m) * cos_lat * math.sin(lon),
+        (n * _WGS84_B2_A2 + alt_m) * sin_lat,
+    )
+
+
+_FRAMES: dict[int, tuple[Link, tuple[float, float, float], FloatArray]] = {}
+
+
+def _link_frame(link: Link) -> tuple[tuple[float, float, float], FloatArray]:
+    """(origin ECEF, C) with ``q = C @ (ecef - origin)``: the same affine map as
+    :func:`protocols.frames.geodetic_to_link` (ECEF -> ENU at the origin -> link axes),
+    computed once per link instead of per step."""
+    hit = _FRAMES.get(id(link))
+    if hit is not None and hit[0] is link:
+        return hit[1], hit[2]
+    o = link.origin
+    lat0, lon0 = math.radians(o.lat_deg), math.radians(o.lon_deg)
+    sl, cl, sp, cp = math.sin(lon0), math.cos(lon0), math.sin(lat0), math.cos(lat0)
+    ecef_to_enu = np.array([[-sl, cl, 0.0], [-sp * cl, -sp * sl, cp], [cp * cl, cp * sl, sp]])
+    c = enu_from_link_rotation(link).T @ ecef_to_enu
+    c.setflags(write=False)
+    origin = _ecef_m(o.lat_deg, o.lon_deg, o.alt_m)
+    if len(_FRAMES) >= _ROTATIONS_MAX:
+        _FRAMES.clear()
+    _FRAMES[id(link)] = (link, origin, c)  # the link is kept in the entry: ids stay unique
+    return origin, c
+
+
+def position_in_link(lat_deg: float, lon_deg: float, alt_m: float, link: Link) -> FloatArray:
+    """One geodetic point in ``link``'s frame, (3,) m: :func:`protocols.frames.geodetic_to_link`
+    without its per-call array and ellipsoid set-up (agrees to ~1e-9 m)."""
+    (x0, y0, z0), c = _link_frame(link)
+    x, y, z = _ecef_m(lat_deg, lon_deg, alt_m)
+    q: FloatArray = c @ np.array((x - x0, y - y0, z - z0))
+    return q
+
+
 def own_in_link(telemetry: OwnTelemetry, link: Link) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Own position (m) and velocity (m/s) in ``link``'s frame, each (3,), and the rotation R
     of :func:`ned_to_link_rotation`."""
-    q = np.asarray(
-        geodetic_to_link(telemetry.lat_deg, telemetry.lon_deg, telemetry.alt_m, link),
-        dtype=np.float64,
-    ).reshape(3)
+    q = position_in_link(telemetry.lat_deg, telemetry.lon_deg, telemetry.alt_m, link)
     rot = ned_to_link_rotation(telemetry, link)
     p = np.asarray(telemetry.vel_ned_mps, dtype=np.float64) @ rot
     return q, p, rot

@@ -5,8 +5,11 @@ a newer valid version replaces the old one, an invalid, foreign, expired, older 
 is rejected with a logged reason and the old one kept (design.md §3). A document whose
 validity starts in the future waits in ``pending`` and is promoted when it starts.
 
-Signatures come in a later issue: a :data:`Verifier` takes the received envelope and returns
-the inner document and the problems found; :func:`accept_unsigned` is the placeholder.
+Signatures: a :data:`Verifier` takes the received document and returns the inner link
+document and the problems found. With ``skylane onboard --trust DIR`` it is
+:func:`protocols.signing.envelope_verifier` over a :class:`protocols.keys.TrustStore` (only
+``skylane.signed/1`` envelopes signed by a key in DIR pass); without, :func:`accept_unsigned`
+takes link documents as they are and envelopes' payloads unchecked (the runner warns once).
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from onboard.types import Alert, LogLine, ProtocolOffer
 from protocols.errors import Problem, ProtocolRejected
 from protocols.link import Link
 from protocols.loader import parse_link
+from protocols.signing import SIGNED_SCHEMA
 
 ENVELOPE_KEYS = ("key_id", "signature")
 
@@ -27,7 +31,14 @@ Verifier = Callable[[Mapping[str, Any]], tuple[Mapping[str, Any], list[Problem]]
 
 
 def accept_unsigned(envelope: Mapping[str, Any]) -> tuple[Mapping[str, Any], list[Problem]]:
-    """Placeholder verifier: strips envelope fields and accepts every document."""
+    """The verifier without a trust store: accepts every document, unverified.
+
+    A ``skylane.signed/1`` envelope yields its payload (the signature is not checked); any
+    other document is taken as the link document itself, less stray envelope fields.
+    """
+    payload = envelope.get("payload")
+    if envelope.get("schema") == SIGNED_SCHEMA and isinstance(payload, Mapping):
+        return payload, []
     return {k: v for k, v in envelope.items() if k not in ENVELOPE_KEYS}, []
 
 

@@ -39,9 +39,12 @@ from onboard.executor import (
 from onboard.failsafe import FailsafeConfig
 from onboard.guidance import GuidanceConfig
 from onboard.mavlink_io import EndpointError, MavlinkLink, parse_endpoint
+from onboard.protocol_cache import Verifier, accept_unsigned
 from onboard.types import AutopilotKind, Inputs, ModeRequest, Outputs, ProtocolOffer
 from onboard.zenoh_io import ZenohIO
+from protocols.keys import TrustStore
 from protocols.kinematics import FixedWingLimits
+from protocols.signing import envelope_verifier
 from protocols.wire import VehicleState
 
 log = logging.getLogger("skylane.onboard")
@@ -59,6 +62,7 @@ class RunnerConfig:
     zenoh_listen: tuple[str, ...] = ()
     zenoh: bool = True
     protocol_files: tuple[str, ...] = ()
+    trust_dir: str | None = None  # --trust: fly only protocols signed by a key in it
     autopilot: AutopilotKind | None = None
     failsafe_action: ModeRequest = ModeRequest.LOITER
     exit_action: ModeRequest = ModeRequest.LOITER
@@ -77,7 +81,39 @@ class RunnerConfig:
     accel_max_mps2: float = 3.0
 
 
-def executor_config(cfg: RunnerConfig, kind: AutopilotKind, adapter: Adapter) -> ExecutorConfig:
+def protocol_verifier(cfg: RunnerConfig) -> Verifier:
+    """What checks a received protocol: the ``--trust`` store's signatures, or nothing.
+
+    With ``trust_dir``: :func:`protocols.signing.envelope_verifier` over a
+    :class:`protocols.keys.TrustStore`, which re-reads the directory when it changes (a
+    ``.pub`` deleted stops being trusted at the next document, no restart); unsigned
+    documents are refused. Without: every document is accepted, and a warning says so once.
+
+    Raises
+    ------
+    KeyFileError
+        If ``trust_dir`` is not a directory (one line, exit 2).
+    """
+    if cfg.trust_dir is None:
+        log.warning(
+            "%s: no --trust DIR: protocols are NOT verified (unsigned documents accepted)",
+            cfg.vehicle,
+        )
+        return accept_unsigned
+    store = TrustStore(cfg.trust_dir)
+    log.info("%s: trusting keys %s from %s", cfg.vehicle, sorted(store), cfg.trust_dir)
+    if not len(store):
+        log.warning("%s: trust store %s holds no key: every protocol is refused", cfg.vehicle,
+                    cfg.trust_dir)  # fmt: skip
+    return envelope_verifier(store)
+
+
+def executor_config(
+    cfg: RunnerConfig,
+    kind: AutopilotKind,
+    adapter: Adapter,
+    verify: Verifier = accept_unsigned,
+) -> ExecutorConfig:
     """The pure executor's configuration for this vehicle and autopilot."""
     env = adapter.envelope
     limits = FixedWingLimits(
@@ -105,6 +141,7 @@ def executor_config(cfg: RunnerConfig, kind: AutopilotKind, adapter: Adapter) ->
         exit_action=cfg.exit_action,
         route=cfg.route,
         require_grant=cfg.require_admission,
+        verify=verify,
     )
 
 
@@ -261,10 +298,17 @@ class Runner:
         try:
             async with asyncio.TaskGroup() as tg:
                 tg.create_task(self._heartbeats(stop))
-                tg.create_task(self._steps(stop))
+                steps = tg.create_task(self._steps(stop))
                 tg.create_task(self._watchdog(stop))
+                # the step loop may wait up to 1 / rate_hz for telemetry: stop it at once
+                tg.create_task(self._cancel_on(stop, steps))
         finally:
             self.hand_back("executor stopping", level=logging.WARNING)
+
+    @staticmethod
+    async def _cancel_on(stop: asyncio.Event, task: asyncio.Task[None]) -> None:
+        await stop.wait()
+        task.cancel()
 
     async def _heartbeats(self, stop: asyncio.Event) -> None:
         while not stop.is_set():
@@ -323,7 +367,7 @@ def build_runner(
             "%s: airspeed envelope %s not read; flying the link's range", cfg.vehicle, names
         )
     adapter = Adapter(kind, envelope)
-    config = executor_config(cfg, kind, adapter)
+    config = executor_config(cfg, kind, adapter, protocol_verifier(cfg))
     if zio is not None:
         zio.watch_links(cfg.route)
     runner = Runner(cfg, mav, zio, adapter, config, clock, state=initial_state(config))

@@ -28,6 +28,7 @@ from sitl.autopilot import (
     rotate_body_to_ned,
 )
 from sitl.flavours import Cmd, Frame, Mode, ModeFlag, Nav, Result, Severity, px4_mode
+from sitl.px4_response import PX4_SIH, fw_flown_airspeed, fw_speed_filter, mc_velocity_target
 
 log = logging.getLogger(__name__)
 
@@ -545,15 +546,23 @@ class PX4(FixedWingMixin):
         self.sp_s = -math.inf
         self.speed_override_mps: float | None = None
         self.user_mode: Mode = self.mode  # the mode a client chose (a failsafe may override)
+        self.response = PX4_SIH  # fitted to the real SITL (sitl/px4_response.py)
+        self._fw_speed_mps: float | None = None  # TECS's filtered speed target
+        self._vel_integ = (0.0, 0.0)  # MC velocity loop integrator (ENU, m/s^2)
 
     def _roll_limit_deg(self) -> float:
         return float(self.params.get("FW_R_LIM", 50.0) or 50.0)
 
-    def _cruise_mps(self) -> float:
+    def _speed_demand_mps(self) -> float:
         trim = float(self.params["FW_AIRSPD_TRIM"])
         if self.mode.nav != Nav.OFFBOARD and self.speed_override_mps is not None:
-            return self.speed_override_mps
-        return trim
+            trim = self.speed_override_mps
+        return fw_flown_airspeed(trim, self.response)
+
+    def _cruise_mps(self) -> float:
+        if self._fw_speed_mps is None:
+            self._fw_speed_mps = self._speed_demand_mps()
+        return self._fw_speed_mps
 
     def _here(self) -> tuple[float, float, float]:
         p = self.swarm.pos_enu_m[self.i]
@@ -609,6 +618,7 @@ class PX4(FixedWingMixin):
     def _enter(self, mode: Mode, now_s: float) -> None:
         nav = mode.nav
         airborne = not self.swarm.on_ground[self.i]
+        self._vel_integ = (0.0, 0.0)
         if nav == Nav.TAKEOFF:
             if self.armed and not airborne:
                 self._launch()
@@ -784,13 +794,27 @@ class PX4(FixedWingMixin):
             else math.pi / 2 - req.yaw_rad
         )
         if pos is not None:
+            self._guide = None
             self.swarm.set_multicopter(self.i, pos_enu_m=pos, yaw_enu_rad=yaw_cmd)
         elif req.uses(VEL_IGNORE):
-            acc = enu_from_ned(req.acceleration) if req.uses(ACC_IGNORE) else None
-            self.swarm.set_multicopter(
-                self.i, vel_enu_mps=vel, accel_enu_mps2=acc, yaw_enu_rad=yaw_cmd
-            )
+            # PX4's velocity loop (sitl/px4_response.py): the acceleration is a feed-forward
+            # on the loop's output, not integrated into the velocity setpoint
+            acc = enu_from_ned(req.acceleration) if req.uses(ACC_IGNORE) else (0.0, 0.0, 0.0)
+            dt = self.config.nav_period_s
+
+            def guide(now_s: float) -> None:
+                target, self._vel_integ = mc_velocity_target(
+                    (vel[0], vel[1]), (acc[0], acc[1]), self._vel_integ, dt, self.response
+                )
+                self.swarm.set_multicopter(
+                    self.i, vel_enu_mps=(*target, vel[2]), yaw_enu_rad=yaw_cmd
+                )
+
+            self._guide = guide
+            guide(0.0)
+            return
         else:
+            self._guide = None
             self.swarm.set_multicopter(
                 self.i, accel_enu_mps2=enu_from_ned(req.acceleration), yaw_enu_rad=yaw_cmd
             )
@@ -824,6 +848,11 @@ class PX4(FixedWingMixin):
         return result
 
     def _update(self, now_s: float) -> None:
+        if self.fw:
+            self._fw_speed_mps = fw_speed_filter(
+                self._cruise_mps(), self._speed_demand_mps(), self.config.nav_period_s,
+                self.response,
+            )  # fmt: skip
         if self.mode.nav == Nav.OFFBOARD and self.armed and not self._offboard_ok(now_s):
             self._offboard_loss(now_s)
         elif (

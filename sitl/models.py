@@ -82,7 +82,10 @@ class FixedWingParams:
     bank_max_rad: float = math.radians(45.0)  # LIM_ROLL_CD 4500 (firmware default)
     climb_max_mps: float = 5.0  # TECS_CLMB_MAX
     sink_max_mps: float = 5.0  # TECS_SINK_MAX
-    accel_max_mps2: float = 2.0  # longitudinal |dv/dt| (chosen)
+    accel_max_mps2: float = 2.0  # longitudinal |dv/dt| on the ground roll (chosen)
+    # airborne |dv/dt|; None: accel_max_mps2. ArduPlane's TECS ramps its speed demand (fitted
+    # to the real SITL: 0.6 m/s^2, docs/real-autopilots.md)
+    airspeed_accel_max_mps2: float | None = None
     tau_airspeed_s: float = 2.0
     tau_climb_s: float = 1.0
     tau_bank_s: float = 0.5
@@ -102,6 +105,8 @@ class FixedWingParams:
                      "tau_climb_s", "tau_bank_s", "heading_kp", "alt_kp"):  # fmt: skip
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name} must be > 0")
+        if self.airspeed_accel_max_mps2 is not None and not self.airspeed_accel_max_mps2 > 0.0:
+            raise ValueError("airspeed_accel_max_mps2 must be > 0 or None")
 
     @property
     def rotate_mps(self) -> float:
@@ -244,11 +249,12 @@ def fixed_wing_substep(
 
     # longitudinal: first order toward the command, acceleration limited
     dv_max = p.accel_max_mps2 * h_s
+    dv_air = dv_max if p.airspeed_accel_max_mps2 is None else p.airspeed_accel_max_mps2 * h_s
     dv = _clip(
         (1.0 - math.exp(-h_s / p.tau_airspeed_s))
         * (_clip(cmd.airspeed_mps, 0.0, p.airspeed_max_mps) - v),
-        -dv_max,
-        dv_max,
+        -dv_air,
+        dv_air,
     )
 
     # vertical: altitude hold or climb rate, landing and stall overrides, first order

@@ -379,6 +379,19 @@ class Sitl:
                 self._out[i].extend(frames)
 
 
+#: ArduPlane's inner loops fitted to the real ArduPlane 4.8-dev SITL's GUIDED step responses
+#: (tests/data/real/ardupilot-plane.json; tests/sitl/test_response_fit.py checks the fit,
+#: docs/real-autopilots.md lists real beside emulated): course hold, TECS speed ramp, climb
+ARDUPLANE_RESPONSE: dict[str, float] = {
+    "heading_kp": 0.30,
+    "tau_bank_s": 0.38,
+    "tau_airspeed_s": 1.0,
+    "airspeed_accel_max_mps2": 0.6,
+    "alt_kp": 0.20,
+    "tau_climb_s": 1.9,
+}
+
+
 def _fw_params(specs: Sequence[VehicleSpec]) -> FixedWingParams:
     """The fixed-wing model's envelope from the first fixed-wing flavour's parameter defaults."""
     for s in specs:
@@ -394,6 +407,7 @@ def _fw_params(specs: Sequence[VehicleSpec]) -> FixedWingParams:
                     climb_max_mps=d["TECS_CLMB_MAX"],
                     sink_max_mps=d["TECS_SINK_MAX"],
                     takeoff_alt_m=d["TKOFF_ALT"],
+                    **ARDUPLANE_RESPONSE,
                 )
             return FixedWingParams(
                 airspeed_min_mps=d["FW_AIRSPD_STALL"],

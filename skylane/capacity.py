@@ -12,8 +12,9 @@ given duration: M entrants every T on distinct entrance slots with speed errors 
 and reports safe or the first violation. The grid is searched per T upward in M (1, 2, 4, ...
 up to max_group, then bisection between the last safe and the first unsafe M), skipping every
 cell whose throughput cannot beat the best safe one found so far, one batch per round with
-every pending T in it (split over worker processes). The best safe cells are re-run at half
-the time step.
+every pending T in it (split over worker processes). The best safe cell of each of the
+``confirm_top`` best periods is re-run at half the time step; the empirical best is the best
+cell that is safe at both steps.
 """
 
 from __future__ import annotations
@@ -199,7 +200,7 @@ def empirical(
     dt_s: float,
     seed: int,
     workers: int = 2,
-    confirm_top: int = 3,
+    confirm_top: int = 2,
     on_round: Callable[[str, float], None] | None = None,
 ) -> Empirical:
     """The pruned search over the (M, T) grid, then the half-step confirmation."""
@@ -273,7 +274,12 @@ def _confirm(
     kw: dict[str, Any],
     on_round: Callable[[str, float], None] | None,
 ) -> list[dict[str, Any]]:
-    safe = sorted((c for c in cells if c.safe), key=lambda c: (-c.per_hour, c.period_s))[:top]
+    # the best safe cell of each period, best periods first: top cells with distinct T
+    ranked = sorted((c for c in cells if c.safe), key=lambda c: (-c.per_hour, c.period_s))
+    safe: list[CellResult] = []
+    for c in ranked:
+        if len(safe) < top and all(c.period_s != s.period_s for s in safe):
+            safe.append(c)
     if not safe:
         return []
     half = dict(kw, dt_s=kw["dt_s"] / 2.0)

@@ -14,7 +14,7 @@ from skylane.cli import UserError
 @click.option("--minutes", default=10.0, show_default=True, type=click.FloatRange(0.5, 600),
               help="Simulated minutes.")  # fmt: skip
 @click.option("--speedup", default=None, type=click.FloatRange(0.1, 100),
-              help="Simulated seconds per wall second (default 4 with the transports; "
+              help="Simulated seconds per wall second (default 3 with the transports; "
               "ignored with --fast, which runs as fast as it can).")  # fmt: skip
 @click.option("--out", "out", default="demo-out", show_default=True,
               type=click.Path(file_okay=False, path_type=Path),
@@ -57,7 +57,7 @@ def demo(
     load_link(link_path)  # a bad file is one clear error before anything starts
     opts = DemoOptions(
         minutes=minutes,
-        speedup=speedup if speedup is not None else 4.0,
+        speedup=speedup if speedup is not None else 3.0,
         out=out,
         per_period=per_period,
         period_s=period_s,
@@ -73,12 +73,17 @@ def demo(
     except RuntimeError as exc:
         raise UserError(f"demo failed: {exc}") from None
     ok = not report["violations"]
+
+    def num(key: str, fmt: str = ".2f") -> str:
+        value = report.get(key)
+        return "-" if value is None else format(value, fmt)
+
     click.echo(
         f"{report['mode']}: {report['simulated_s']:.0f} s simulated in {report['wall_s']:.0f} s; "
         f"entered {report['entered']}, exited {report['exited']} "
-        f"({report['rate_per_hour']:g}/h); min separation {report['min_separation_m']:.2f} m, "
-        f"speed [{report['min_speed_mps']:.2f}, {report['max_speed_mps']:.2f}] m/s, "
-        f"max H {report['max_hamiltonian']:.3g} (c* {report['c_star']:.4g}); "
+        f"({report['rate_per_hour']:g}/h); min separation {num('min_separation_m')} m, "
+        f"speed [{num('min_speed_mps')}, {num('max_speed_mps')}] m/s, "
+        f"max H {num('max_hamiltonian', '.3g')} (c* {report['c_star']:.4g}); "
         f"{len(report['violations'])} violations, {len(report['alerts'])} alerts"
     )
     click.echo(f"report: {out / 'report.md'}")

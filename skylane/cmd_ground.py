@@ -18,6 +18,8 @@ from ground.network import load_network_file, load_routes
 from ground.station import GroundStation, estimate_lambda_s
 from ground.zenoh_io import EndpointError, GroundNode, open_session, send_route, send_swap
 from protocols import Problem, ProtocolRejected, load_link
+from protocols.keys import load_private_key
+from protocols.signing import Signer
 from skylane.cli import UserError
 
 log = logging.getLogger("skylane.ground")
@@ -68,6 +70,14 @@ def _session(listen: tuple[str, ...] = (), connect: tuple[str, ...] = ()) -> Any
     help='JSON object {"vehicle": ["L1", "L2"], ...}: routes published on '
     "skylane/<net>/route/<vehicle> (more with `skylane ground route`).",
 )
+@click.option(
+    "--key",
+    "key_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    metavar="KEYFILE",
+    help="Ed25519 private key (skylane keys new): sign every protocol published "
+    "(skylane.signed/1, docs/signing.md). Vehicles run with --trust DIR holding its .pub.",
+)
 @click.option("--no-view", is_flag=True, help="No live terminal view; log lines only.")
 @click.option(
     "--lambda-trials",
@@ -90,6 +100,7 @@ def ground(
     zenoh_listen: tuple[str, ...],
     zenoh_connect: tuple[str, ...],
     routes_path: Path | None,
+    key_path: Path | None,
     no_view: bool,
     lambda_trials: int,
     tick_s: float,
@@ -105,6 +116,7 @@ def ground(
         raise UserError("ground: --network FILE is required (see skylane ground --help)")
     network = load_network_file(network_path)
     routes = load_routes(routes_path, network) if routes_path is not None else {}
+    signer = Signer(load_private_key(key_path)) if key_path is not None else None
     listen = zenoh_listen or (() if zenoh_connect else (DEFAULT_ENDPOINT,))
     session = _session(listen, zenoh_connect)
     try:
@@ -118,6 +130,7 @@ def ground(
             not no_view,
             lambda_trials,
             tick_s,
+            signer,
         )
     finally:
         session.close()
@@ -133,6 +146,7 @@ def _run(
     view: bool,
     lambda_trials: int,
     tick_s: float,
+    signer: Signer | None = None,
 ) -> None:
     stop = threading.Event()
     reload_now = threading.Event()
@@ -146,7 +160,10 @@ def _run(
         clock=time.time,
         routes=routes,
         lambda_for=partial(estimate_lambda_s, trials=lambda_trials),
+        signer=signer,
     )
+    if signer is not None:
+        click.echo(f"skylane ground: signing protocols with key {signer.key_id}", err=True)
     endpoints = " ".join([f"listen {e}" for e in listen] + [f"connect {e}" for e in connect])
     mtime = _mtime(network_path)
     last_poll = time.monotonic()

@@ -10,7 +10,9 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import signal
+import time
 import tomllib
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +35,7 @@ _KEYS: dict[str, tuple[str, str]] = {
     "zenoh-listen": ("zenoh_listen", "list"),
     "no-zenoh": ("zenoh", "negbool"),
     "protocol": ("protocol_files", "list"),
+    "trust": ("trust_dir", "str"),
     "autopilot": ("autopilot", "kind"),
     "failsafe-action": ("failsafe_action", "action"),
     "exit-action": ("exit_action", "action"),
@@ -122,6 +125,10 @@ def _convert(key: str, value: Any, where: str) -> Any:
               "from --protocol files, no state published).")  # fmt: skip
 @click.option("--protocol", multiple=True, help="A protocol document file to load at start "
               "(repeatable); Zenoh versions that are newer replace it.")  # fmt: skip
+@click.option("--trust", help="Trust store: a directory of <key_id>.pub files (skylane keys "
+              "new). Only protocols signed by one of its keys are flown; a .pub removed stops "
+              "being trusted at once. Without it, protocols are not verified (a warning says "
+              "so).")  # fmt: skip
 @click.option("--config", "config_path", help="TOML file whose keys are these long flags.")
 @click.option("--autopilot", type=click.Choice(KINDS), help="Override the autopilot detected "
               "from its HEARTBEAT.")  # fmt: skip
@@ -143,7 +150,11 @@ def _convert(key: str, value: Any, where: str) -> Any:
               "--connect-timeout-s.")  # fmt: skip
 @click.option("--lead", type=float, help="Setpoint lead time in seconds (default 1).")
 @click.option("--bank-max-deg", type=float, help="Fixed-wing bank limit, deg (default 45).")
-def onboard(config_path: str | None, **flags: Any) -> None:
+@click.option("--speedup", type=click.FloatRange(min=1.0), default=1.0, show_default=True,
+              help="For a SITL run faster than real time (ArduPilot --speedup N): the "
+              "executor's clock runs N times faster than the wall clock, so its timeouts, rates "
+              "and integrations keep their meaning in simulated seconds.")  # fmt: skip
+def onboard(config_path: str | None, speedup: float, **flags: Any) -> None:
     """Fly the link protocols of a route through one autopilot (companion computer).
 
     Every option can also be set in the --config TOML file under its long-flag name
@@ -165,17 +176,24 @@ def onboard(config_path: str | None, **flags: Any) -> None:
     from onboard.runner import RunnerConfig  # the executor and its deps only when running
 
     cfg = RunnerConfig(**values)
-    asyncio.run(_main(cfg))
+    asyncio.run(_main(cfg, speedup))
 
 
-async def _main(cfg: Any) -> None:
+def scaled_clock(speedup: float) -> Callable[[], float]:
+    """Unix time that runs ``speedup`` times faster than the wall clock from now on."""
+    t0 = time.time()
+    return lambda: t0 + speedup * (time.time() - t0)
+
+
+async def _main(cfg: Any, speedup: float = 1.0) -> None:
     from onboard.runner import start
 
+    clock = time.time if speedup == 1.0 else scaled_clock(speedup)
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         with contextlib.suppress(NotImplementedError, RuntimeError):
             loop.add_signal_handler(sig, stop.set)
     async with contextlib.AsyncExitStack() as stack:
-        runner = await start(cfg, stack)
+        runner = await start(cfg, stack, clock=clock)
         await runner.run(stop)

@@ -74,8 +74,8 @@ ProgressFn = Callable[[Progress], None]
 
 
 def build_plan(opts: DemoOptions, mode: str) -> Plan:
-    from skylane.demo_io import free_tcp_port
     from sitl.udp_io import free_udp_port_base
+    from skylane.demo_io import free_tcp_port
 
     doc = json.loads(Path(opts.link_path).read_text())
     plan = make_plan(
@@ -96,7 +96,9 @@ def build_plan(opts: DemoOptions, mode: str) -> Plan:
         return plan
     from dataclasses import replace
 
-    return replace(plan, mavlink_base_port=free_udp_port_base(plan.n_sitl), zenoh_port=free_tcp_port())
+    return replace(
+        plan, mavlink_base_port=free_udp_port_base(plan.n_sitl), zenoh_port=free_tcp_port()
+    )
 
 
 def run(opts: DemoOptions, progress: ProgressFn | None = None) -> dict[str, Any]:
@@ -170,9 +172,10 @@ def run_transports(plan: Plan, run_dir: Path, progress: ProgressFn | None) -> di
     from skylane.demo_clock import SharedClock, create
 
     run_dir.mkdir(parents=True, exist_ok=True)
-    for stale in run_dir.glob("*"):
+    for stale in [*run_dir.glob("*"), *run_dir.glob("appear/*")]:
         if stale.is_file():
             stale.unlink()
+    (run_dir / "appear").mkdir(exist_ok=True)
     plan.write(run_dir / "plan.json")
     (run_dir / "link.json").write_text(json.dumps(plan.link_doc))
     create(run_dir / "clock.bin")
@@ -195,7 +198,8 @@ def run_transports(plan: Plan, run_dir: Path, progress: ProgressFn | None) -> di
         ):
             kids.check()
             if time.monotonic() > deadline:
-                raise RuntimeError("demo processes did not start within 120 s")
+                missing = [n for n in ["world", *names] if not (run_dir / f"ready.{n}").exists()]
+                raise RuntimeError(f"demo processes {missing} not ready within 120 s")
             time.sleep(0.05)
         t_ready = time.monotonic()
         while kids.procs["world"].poll() is None:

@@ -8,8 +8,15 @@ stalls (2 cores, many processes), every clock stalls with it, so a hiccup cannot
 executor believe its telemetry went stale. ``CLOCK_MONOTONIC`` is system-wide on Linux,
 so all processes share the wall time base.
 
+Pacing: every other process writes, from its own loop, the simulated time it has reached
+into its beat slot (:meth:`SharedClock.beat`); the SITL does not run more than a small budget
+ahead of the slowest beat (:meth:`SharedClock.slowest`). Real time x speed-up when the
+machine keeps up; when a process is starved (2 cores shared with everything else) simulated
+time waits for it instead of the process missing its deadlines.
+
 Layout (little endian): seq u64 (odd while writing), sim_s f64, mono_s f64, then eight f64
-status slots the SITL fills for the progress bar (entered, exited, active, lag, ...).
+status slots the SITL fills for the progress bar (entered, exited, active, lag, ...), then
+sixteen f64 beat slots.
 """
 
 from __future__ import annotations
@@ -23,7 +30,10 @@ from pathlib import Path
 _HEAD = struct.Struct("<Qdd")
 _SLOTS = 8
 _STATUS = struct.Struct(f"<{_SLOTS}d")
-SIZE = _HEAD.size + _STATUS.size
+BEATS = 16
+_BEAT = struct.Struct("<d")
+_BEATS_AT = _HEAD.size + _STATUS.size
+SIZE = _BEATS_AT + BEATS * _BEAT.size
 
 
 def create(path: Path) -> None:
@@ -63,9 +73,9 @@ class SharedClock:
         self.writer = writer
         if writer and (not self.path.exists() or self.path.stat().st_size != SIZE):
             create(self.path)
-        fd = os.open(self.path, os.O_RDWR if writer else os.O_RDONLY)
+        fd = os.open(self.path, os.O_RDWR)
         try:
-            access = mmap.ACCESS_WRITE if writer else mmap.ACCESS_READ
+            access = mmap.ACCESS_WRITE
             self._map = mmap.mmap(fd, SIZE, access=access)
         finally:
             os.close(fd)
@@ -105,6 +115,19 @@ class SharedClock:
     def now_unix_s(self) -> float:
         """The executors' and the ground's clock: Unix seconds on simulated time."""
         return self.epoch_unix_s + self.sim_s()
+
+    def beat(self, slot: int, sim_s: float | None = None) -> None:
+        """This process has caught up with simulated ``sim_s`` (default: its clock now)."""
+        at = _BEATS_AT + slot * _BEAT.size
+        self._map[at : at + _BEAT.size] = _BEAT.pack(self.sim_s() if sim_s is None else sim_s)
+
+    def slowest(self, slots: int) -> float:
+        """The least simulated time reached by beat slots 0 .. slots-1."""
+        if slots <= 0:
+            return float("inf")
+        return min(
+            float(_BEAT.unpack_from(self._map, _BEATS_AT + k * _BEAT.size)[0]) for k in range(slots)
+        )
 
     def status(self) -> tuple[float, ...]:
         return tuple(_STATUS.unpack_from(self._map, _HEAD.size))

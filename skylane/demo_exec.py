@@ -23,6 +23,7 @@ import logging
 import math
 import time
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -30,6 +31,7 @@ import numpy as np
 from onboard.executor import Phase
 from onboard.guidance import GuidanceConfig, entering_acceleration, own_in_link
 from onboard.runner import Runner, RunnerConfig, start
+from onboard.zenoh_io import ZenohIO
 from protocols import Link
 from skylane.demo_clock import SharedClock
 from skylane.demo_plan import Plan, VehiclePlan
@@ -60,11 +62,51 @@ def predict_entry(
     return q, p, math.inf
 
 
+def waiting_link(r: Runner, now_unix_s: float) -> Link | None:
+    """The first link of ``r``'s route if it waits for a grant with route and protocol."""
+    st = r.state
+    if st.phase is not Phase.WAITING or not st.route:
+        return None
+    return st.cache.active(st.route[0], now_unix_s)
+
+
+def group_request(
+    link: Link, members: list[VehiclePlan], runners: list[Runner], now_unix_s: float
+) -> tuple[dict[str, Any], list[float]]:
+    """The group's admission request (predicted entry states from the approach fixes at the
+    link's speed) and each member's time from its fix to the entrance, s."""
+    preds = []
+    v_hat = np.asarray(link.v_hat_mps, dtype=float)
+    for v, r in zip(members, runners, strict=True):
+        preds.append(predict_entry(np.array(v.q_spawn_m), v_hat, link, r.config.guidance))
+    etas = [t for _, _, t in preds]
+    request = {
+        "vehicle": runners[0].cfg.vehicle,
+        "group": [r.cfg.vehicle for r in runners[1:]],
+        "q_m": [np.round(q, 3).tolist() for q, _, _ in preds],
+        "p_mps": [np.round(p, 3).tolist() for _, p, _ in preds],
+        "earliest_unix_s": now_unix_s + max(etas),
+    }
+    return request, etas
+
+
+def at_fix(r: Runner, link: Link) -> bool:
+    """The vehicle is airborne and armed upstream of the entrance (it has appeared)."""
+    st = r.state
+    if st.telemetry is None or st.status is None or not st.status.armed:
+        return False
+    q, _, _ = own_in_link(st.telemetry, link)
+    upstream = not np.all(link.entrance.A @ q <= link.entrance.b_m)
+    return bool(upstream and float(np.linalg.norm(q)) < 2000.0)
+
+
 @dataclass
 class VehicleRecord:
     vehicle: str
     started_wall_s: float = 0.0
-    protocol_after_wall_s: float | None = None  # late joiner: start -> protocol in cache
+    joined_wall_s: float = 0.0  # its Zenoh session is open
+    protocol_after_wall_s: float | None = None  # late joiner: joined -> protocol in cache
+    start_to_protocol_wall_s: float | None = None  # executor start -> protocol in cache
     requested_s: list[float] = field(default_factory=list)
     decisions: list[dict[str, Any]] = field(default_factory=list)
     granted_s: float | None = None
@@ -75,18 +117,34 @@ class VehicleRecord:
     failsafe: str = ""
     latency_ms: float | None = None
     error: str = ""
+    neighbour_sources: dict[str, int] = field(default_factory=dict)  # most seen at once
 
 
 class Host:
     """The executors of one host process (a slice of the plan's groups)."""
 
-    def __init__(self, plan: Plan, host: int, clock: SharedClock, session: Any) -> None:
+    def __init__(
+        self, plan: Plan, host: int, clock: SharedClock, session: Any, run_dir: Path
+    ) -> None:
+        self.run_dir = run_dir
         self.plan = plan
         self.host = host
         self.clock = clock
         self.session = session  # the host's Zenoh session for admission requests
         self.records: dict[str, VehicleRecord] = {}
         self.stop = asyncio.Event()
+        self.active: dict[str, Runner] = {}  # vehicle -> running executor
+
+    def caught_up_s(self) -> float:
+        """Simulated time up to which every running executor has taken in its telemetry
+        (what this process beats: a starved event loop holds the SITL back)."""
+        now = self.sim_s()
+        times = [
+            r.mav.store.telemetry.t_s - self.plan.epoch_unix_s
+            for r in self.active.values()
+            if r.mav.store.telemetry is not None
+        ]
+        return min([now, *times])
 
     def sim_s(self) -> float:
         return self.clock.sim_s()
@@ -109,35 +167,46 @@ class Host:
         await self.until_sim(min(v.start_s for v in members))
         if self.stop.is_set():
             return
-        async with contextlib.AsyncExitStack() as stack:
+        async with contextlib.AsyncExitStack() as stack, asyncio.TaskGroup() as tg:
             runners: list[Runner] = []
             for v in members:
                 rec = self.records.setdefault(v.vehicle, VehicleRecord(v.vehicle))
                 try:
-                    runners.append(await self._start(v, stack, rec))
+                    runner = await self._start(v, stack, rec)
                 except Exception as exc:  # one vehicle that cannot start is reported, not fatal
                     rec.error = f"{type(exc).__name__}: {exc}"
                     log.exception("%s did not start", v.vehicle)
-            if not runners:
-                return
-            stops = [asyncio.Event() for _ in runners]
-            async with asyncio.TaskGroup() as tg:
-                for r, s in zip(runners, stops, strict=True):
-                    tg.create_task(r.run(s))
-                    tg.create_task(self._watch(r, s))
-                tg.create_task(self._admit(runners))
+                    continue
+                stop = asyncio.Event()
+                self.active[v.vehicle] = runner
+                tg.create_task(runner.run(stop))  # flying (and ticking) from now on
+                tg.create_task(self._watch(runner, stop))
+                runners.append(runner)
+            if len(runners) == len(members):
+                tg.create_task(self._admit(runners, members))
 
     async def _start(
         self, v: VehiclePlan, stack: contextlib.AsyncExitStack, rec: VehicleRecord
     ) -> Runner:
         cfg = RunnerConfig(
-            mavlink=f"udpin://127.0.0.1:{self.plan.mavlink_base_port + v.index}",
+            mavlink=f"udpout://127.0.0.1:{self.plan.mavlink_base_port + v.index}",
             vehicle=v.vehicle,
             network=self.plan.network,
             zenoh_connect=(self.plan.zenoh_endpoint,),
+            route=(self.plan.link_id,),  # as `skylane onboard --route L1`; the ground's agrees
         )
         rec.started_wall_s = time.monotonic()
-        runner = await start(cfg, stack, clock=self.clock.now_unix_s)
+        # onboard.runner.start, with the Zenoh session opened off the event loop: a peer's
+        # zenoh.open blocks for its scouting delay (0.5 s), which would starve the other
+        # executors of this process of their telemetry for that long
+        runner = await start(replace(cfg, zenoh=False), stack, clock=self.clock.now_unix_s)
+        zio = ZenohIO(
+            cfg.network, cfg.vehicle, connect=cfg.zenoh_connect, clock=self.clock.now_unix_s
+        )
+        runner.zio = await asyncio.to_thread(stack.enter_context, zio)
+        rec.joined_wall_s = time.monotonic()
+        runner.cfg = cfg
+        runner.zio.watch_links(cfg.route)
         # Wait in WAITING for a grant. The group's admission client below asks for the whole
         # group at once; the executor's own per-vehicle request (if this onboard version has
         # one) is kept from firing, so that the ground sees one request per group.
@@ -162,7 +231,14 @@ class Host:
             now = self.sim_s()
             st = runner.state
             if rec.protocol_after_wall_s is None and link_id in st.cache.links:
-                rec.protocol_after_wall_s = time.monotonic() - rec.started_wall_s
+                rec.protocol_after_wall_s = time.monotonic() - rec.joined_wall_s
+                rec.start_to_protocol_wall_s = time.monotonic() - rec.started_wall_s
+            counts: dict[str, int] = {}
+            for key in st.neighbours.entries:
+                src = key.split(":", 1)[0]
+                counts[src] = counts.get(src, 0) + 1
+            for src, n in counts.items():
+                rec.neighbour_sources[src] = max(rec.neighbour_sources.get(src, 0), n)
             if st.phase != last:
                 last = st.phase
                 rec.phases.append((round(now, 3), str(st.phase)))
@@ -173,82 +249,63 @@ class Host:
                 if now - done_s >= 2.0:  # its EXITED state has been published by then
                     stop.set()
             await asyncio.sleep(POLL_WALL_S)
+        self.active.pop(runner.cfg.vehicle, None)
         if runner.latencies_s:
             rec.latency_ms = 1e3 * float(np.median(np.array(runner.latencies_s)))
 
     # ----------------------------------------------------------------------------- admission
-    def _ready(self, r: Runner) -> Link | None:
-        st = r.state
-        now = self.clock.now_unix_s()
-        if st.phase is not Phase.WAITING or st.telemetry is None or st.status is None:
-            return None
-        if not st.status.armed or not st.route or now - st.telemetry.t_s > 0.5:
-            return None
-        link = st.cache.active(st.route[0], now)
-        if link is None:
-            return None
-        q, _, _ = own_in_link(st.telemetry, link)
-        upstream = not np.all(link.entrance.A @ q <= link.entrance.b_m)
-        return link if upstream and float(np.linalg.norm(q)) < 2000.0 else None
-
-    async def _admit(self, runners: list[Runner]) -> None:
+    async def _admit(self, runners: list[Runner], members: list[VehiclePlan]) -> None:
+        """Ask for the group's entry slot, have it brought to its approach fix at slot - ETA,
+        and release it into the executors' ENTERING when it is there."""
         leader = runners[0]
-        rec = self.records[leader.cfg.vehicle]
+        due_s = min(v.appear_s for v in members)
         while not self.stop.is_set():
-            links = [self._ready(r) for r in runners]
+            await self.until_sim(due_s)
+            now_unix = self.clock.now_unix_s()
+            links = [waiting_link(r, now_unix) for r in runners]
             if any(lk is None for lk in links):
-                if all(r.state.phase is not Phase.WAITING for r in runners):
-                    return
                 await asyncio.sleep(POLL_WALL_S)
                 continue
             link = links[0]
             assert link is not None
-            preds = []
-            for r in runners:
-                assert r.state.telemetry is not None
-                q, p, _ = own_in_link(r.state.telemetry, link)
-                preds.append(predict_entry(q, p, link, r.config.guidance))
-            eta = max(t for _, _, t in preds)
-            now_unix = self.clock.now_unix_s()
-            request = {
-                "vehicle": leader.cfg.vehicle,
-                "group": [r.cfg.vehicle for r in runners[1:]],
-                "q_m": [np.round(q, 3).tolist() for q, _, _ in preds],
-                "p_mps": [np.round(p, 3).tolist() for _, p, _ in preds],
-                "earliest_unix_s": now_unix + eta,
-            }
-            for r in runners:
-                self.records[r.cfg.vehicle].requested_s.append(round(self.sim_s(), 3))
+            request, etas = group_request(link, members, runners, now_unix)
             decision = await self._ask(link.link_id, request)
             for r in runners:
+                self.records[r.cfg.vehicle].requested_s.append(round(self.sim_s(), 3))
                 self.records[r.cfg.vehicle].decisions.append(
                     {"t_s": round(self.sim_s(), 3), **(decision or {"granted": False})}
                 )
             if not decision or not decision.get("granted"):
                 why = (decision or {}).get("reason", "no answer from the ground")
                 log.info("%s: admission not granted: %s", leader.cfg.vehicle, why)
-                await self.until_sim(self.sim_s() + 2.0)
+                due_s = self.sim_s() + 2.0
                 continue
-            slot_unix = float(decision["slot_unix_s"])
-            granted_sim = self.sim_s()
-            # wait upstream (the autopilot loiters) until slot - time to the entrance
-            while not self.stop.is_set():
-                etas = []
-                for r in runners:
-                    assert r.state.telemetry is not None
-                    q, p, _ = own_in_link(r.state.telemetry, link)
-                    etas.append(predict_entry(q, p, link, r.config.guidance)[2])
-                if self.clock.now_unix_s() >= slot_unix - max(etas):
-                    break
-                await asyncio.sleep(4 * POLL_WALL_S)
-            depart = self.sim_s()
-            for r, (q, _, _) in zip(runners, preds, strict=True):
-                r.state = replace(r.state, granted=r.state.granted | {link.link_id})
-                vr = self.records[r.cfg.vehicle]
-                vr.granted_s, vr.depart_s = granted_sim, depart
-                vr.slot_s = slot_unix - self.plan.epoch_unix_s
-                vr.predicted_entry_m = np.round(q, 2).tolist()
-            return
+            slot_s = float(decision["slot_unix_s"]) - self.plan.epoch_unix_s
+            appear = {
+                v.index: max(slot_s - eta, self.sim_s())
+                for v, eta in zip(members, etas, strict=True)
+            }
+            for index, t_s in appear.items():
+                self.schedule_appear(index, t_s)
+            break
+        # released when the autopilot shows it at its fix (armed, upstream of the entrance)
+        pending = list(zip(runners, members, strict=True))
+        while pending and not self.stop.is_set():
+            for r, v in list(pending):
+                link = r.state.cache.active(self.plan.link_id, self.clock.now_unix_s())
+                if link is not None and at_fix(r, link):
+                    r.state = replace(r.state, granted=r.state.granted | {link.link_id})
+                    vr = self.records[r.cfg.vehicle]
+                    vr.depart_s, vr.slot_s = round(self.sim_s(), 3), slot_s
+                    pending.remove((r, v))
+            await asyncio.sleep(POLL_WALL_S)
+
+    def schedule_appear(self, index: int, t_s: float) -> None:
+        """Tell the SITL process (a file it polls) when to bring vehicle ``index`` in."""
+        folder = self.run_dir / "appear"
+        tmp = folder / f"{index}.tmp"
+        tmp.write_text(repr(float(t_s)))
+        tmp.replace(folder / str(index))
 
     async def _ask(self, link_id: str, request: dict[str, Any]) -> dict[str, Any] | None:
         from ground.zenoh_io import query_json

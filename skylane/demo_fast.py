@@ -19,18 +19,15 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from ground.network import single_link_network
 from ground.station import GroundStation, estimate_lambda_s
 from onboard.adapters import stream_requests
 from onboard.executor import Phase
-from onboard.guidance import own_in_link
 from onboard.mavlink_io import MavlinkLink, parse_endpoint
 from onboard.runner import Runner, RunnerConfig, build_runner, envelope_param_names
 from onboard.types import Alert, NeighbourObservation, ProtocolOffer
 from protocols.wire import VehicleState, decode
-from skylane.demo_exec import predict_entry
+from skylane.demo_exec import at_fix, group_request, waiting_link
 from skylane.demo_plan import Plan
 from skylane.demo_world import World, WorldSitl, sitl_config
 
@@ -195,15 +192,23 @@ def run_fast(plan: Plan, out: Path, progress: Any = None) -> dict[str, Any]:
         t = sitl.time_s
         while pending and pending[0].start_s <= t:  # an executor starts: meet its autopilot
             v = pending.pop(0)
-            rc = RunnerConfig(mavlink="udpin://127.0.0.1:1", vehicle=v.vehicle, network=plan.network)
+            rc = RunnerConfig(
+                mavlink="udpin://127.0.0.1:1", vehicle=v.vehicle, network=plan.network
+            )
             mav = MavlinkLink(parse_endpoint(rc.mavlink), clock=now)
             pipes[v.index] = _Pipe()
             mav._transport = pipes[v.index]  # type: ignore[assignment]
             mav.peer = ("sitl", v.index)
             meeting[v.index] = (rc, mav, t)
-            records[v.vehicle] = {"vehicle": v.vehicle, "phases": [], "started_s": t,
-                                  "decisions": [], "protocol_after_wall_s": None, "failsafe": ""}  # fmt: skip
-        for k, (rc, mav, t_start) in list(meeting.items()):
+            records[v.vehicle] = {
+                "vehicle": v.vehicle,
+                "phases": [],
+                "started_s": t,
+                "decisions": [],
+                "protocol_after_wall_s": None,
+                "failsafe": "",
+            }
+        for k, (rc, mav, _) in list(meeting.items()):
             mav.send_heartbeat()
             st = mav.store.status
             if st is None or st.kind is None:
@@ -244,7 +249,7 @@ def run_fast(plan: Plan, out: Path, progress: Any = None) -> dict[str, Any]:
                     bus.zios.pop(r.cfg.vehicle, None)
         exchange()
         for g in groups.values():
-            _admission_step(plan, g, runners, bus, records, now)
+            _admission_step(plan, g, runners, bus, world, records, now)
         if sitl.time_s >= next_ground:
             next_ground = sitl.time_s + 0.1
             bus.publish(station.tick())
@@ -286,54 +291,43 @@ def _admission_step(
     g: _Group,
     runners: dict[int, Runner],
     bus: Bus,
+    world: World,
     records: dict[str, dict[str, Any]],
     now: Any,
 ) -> None:
-    """The group admission client of skylane.demo_exec, stepped (no waiting on sockets)."""
+    """The group admission client of :class:`skylane.demo_exec.Host`, stepped."""
     if g.released or any(k not in runners for k in g.members):
         return
     rs = [runners[k] for k in g.members]
+    members = [plan.vehicles[k] for k in g.members]
     t = now()
-    link = None
-    for r in rs:
-        st = r.state
-        if st.phase is not Phase.WAITING or st.telemetry is None or st.status is None:
-            return
-        if not st.status.armed or not st.route or t - st.telemetry.t_s > 0.5:
-            return
-        link = st.cache.active(st.route[0], t)
-        if link is None:
-            return
-        q, _, _ = own_in_link(st.telemetry, link)
-        if np.all(link.entrance.A @ q <= link.entrance.b_m) or np.linalg.norm(q) > 2000.0:
-            return
-    assert link is not None
-    preds = []
-    for r in rs:
-        assert r.state.telemetry is not None
-        q, p, _ = own_in_link(r.state.telemetry, link)
-        preds.append(predict_entry(q, p, link, r.config.guidance))
-    eta = max(x[2] for x in preds)
     if g.slot_unix_s is None:
-        if t < g.retry_s:
+        links = [waiting_link(r, t) for r in rs]
+        if t - plan.epoch_unix_s < max(g.retry_s, min(v.appear_s for v in members)):
             return
-        request = {
-            "vehicle": rs[0].cfg.vehicle,
-            "group": [r.cfg.vehicle for r in rs[1:]],
-            "q_m": [np.round(x[0], 3).tolist() for x in preds],
-            "p_mps": [np.round(x[1], 3).tolist() for x in preds],
-            "earliest_unix_s": t + eta,
-        }
+        if any(lk is None for lk in links):
+            return
+        link = links[0]
+        assert link is not None
+        request, etas = group_request(link, members, rs, t)
         decision = bus.admit(link.link_id, request)
         for r in rs:
             records[r.cfg.vehicle]["decisions"].append(decision)
         if not decision.get("granted"):
-            g.retry_s = t + 2.0
+            g.retry_s = t - plan.epoch_unix_s + 2.0
             return
         g.slot_unix_s = float(decision["slot_unix_s"])
-    if t >= g.slot_unix_s - eta:
-        for r in rs:
+        for v, eta in zip(members, etas, strict=True):
+            world.schedule(max(g.slot_unix_s - plan.epoch_unix_s - eta, world.sitl.time_s), v.index)
+    done = True
+    for r in rs:
+        link = r.state.cache.active(plan.link_id, t)
+        if plan.link_id in r.state.granted:
+            continue
+        if link is not None and at_fix(r, link):
             r.state = replace(r.state, granted=r.state.granted | {link.link_id})
             records[r.cfg.vehicle]["depart_s"] = round(t - plan.epoch_unix_s, 3)
             records[r.cfg.vehicle]["slot_s"] = round(g.slot_unix_s - plan.epoch_unix_s, 3)
-        g.released = True
+        else:
+            done = False
+    g.released = done

@@ -44,24 +44,32 @@ def rogue_main(run_dir: Path) -> None:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.bind(("127.0.0.1", plan.mavlink_base_port + rogue.index))
-    sock.settimeout(0.01)
+    autopilot = ("127.0.0.1", plan.mavlink_base_port + rogue.index)  # the SITL listens there
+    sock.settimeout(0.005)
     mav = mavlink.MAVLink(None, srcSystem=250, srcComponent=190)
     mav.robust_parsing = True
     session = open_session(connect=[plan.zenoh_endpoint])
     pub = session.declare_publisher(f"skylane/{plan.network}/vehicle/{rogue.vehicle}/state")
     (run_dir / "ready.rogue").write_text(str(time.time()))
-    peer = None
+    peer = autopilot
+    next_hb = 0.0
     sysid = rogue.index + 1
     armed, mode, pos = False, -1, None
     asked_streams = False
     next_cmd = next_pub = 0.0
     seq = 0
     exited = False
+    from skylane.demo_procs import beat_slot
+
+    slot = beat_slot("rogue", plan)
     try:
         while not stop.is_set():
+            clock.beat(slot)
+            if time.monotonic() >= next_hb:  # a GCS heartbeat: the SITL answers who writes
+                next_hb = time.monotonic() + 0.5
+                sock.sendto(mav.heartbeat_encode(6, 8, 0, 0, 0).pack(mav), autopilot)
             try:
-                data, peer = sock.recvfrom(65536)
+                data, _ = sock.recvfrom(65536)
                 for msg in mav.parse_buffer(data) or []:
                     kind = msg.get_type()
                     if kind == "HEARTBEAT" and msg.get_srcSystem() == sysid:
@@ -71,8 +79,6 @@ def rogue_main(run_dir: Path) -> None:
                         pos = msg
             except TimeoutError:
                 pass
-            if peer is None:
-                continue
             if not asked_streams:
                 for msg_id, hz in ((33, 10.0), (0, 1.0)):
                     out = mav.command_long_encode(sysid, 1, 511, 0, msg_id, 1e6 / hz, 0, 0, 0, 0, 0)
@@ -87,18 +93,16 @@ def rogue_main(run_dir: Path) -> None:
                 ):
                     out = mav.command_long_encode(sysid, 1, cmd, 0, p1, p2, p3, 0, 0, 0, 0)
                     sock.sendto(out.pack(mav), peer)
-            if not armed and seq > 0 and not exited:  # parked: say so, so it is not "stale"
-                exited = True
-                armed_state = "EXITED"
-            else:
-                armed_state = "WAITING"
-            if (armed or armed_state == "EXITED") and pos is not None and now >= next_pub:
+            # parked after its crossing: say so once, so that the monitor does not call it stale
+            final = not armed and seq > 0 and not exited
+            if (armed or final) and pos is not None and now >= next_pub:
                 next_pub = now + 0.1
+                exited = final
                 state = VehicleState(
                     vehicle=rogue.vehicle,
                     network=plan.network,
                     link="",
-                    state=armed_state,
+                    state="EXITED" if final else "WAITING",
                     mode="GUIDED" if mode == GUIDED else f"MODE({mode})",
                     t_unix_s=clock.now_unix_s(),
                     lat_deg=pos.lat / 1e7,

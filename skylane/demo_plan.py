@@ -207,10 +207,10 @@ def make_plan(
     eta_s = approach_m / speed
     groups = max(1, int((duration_s - first_s - eta_s) // period_s) + 1)
     rng = np.random.default_rng(seed)
-    vehicles = []
+    vehicles: list[VehiclePlan] = []
     for g in range(groups):
         appear = first_s + g * period_s
-        for k, (y, z) in enumerate(lanes_m(per_period)):
+        for y, z in lanes_m(per_period):
             index = len(vehicles)
             jitter = rng.uniform(-2.0, 2.0, size=2)  # no two groups exactly alike
             vehicles.append(

@@ -26,6 +26,17 @@ from skylane.demo_clock import SharedClock
 from skylane.demo_plan import Plan
 
 log = logging.getLogger("skylane.demo")
+PACE_BUDGET_S = 0.15  # simulated s the SITL may run ahead of the slowest process
+BEAT_WALL_S = 0.005
+
+
+def beat_slot(role: str, plan: Plan, index: int = 0) -> int:
+    """Beat slot of a process, in the order of the world's ``names`` argument."""
+    if role == "ground":
+        return 0
+    if role == "host":
+        return 1 + index
+    return 1 + plan.hosts  # rogue
 
 
 def _ready(run_dir: Path, name: str) -> None:
@@ -49,7 +60,7 @@ def _write(path: Path, doc: Any) -> None:
 
 # ------------------------------------------------------------------------------- world
 def world_main(run_dir: Path, names: list[str]) -> None:
-    from sitl.server import parse_endpoint, serve
+    from sitl.server import parse_endpoint
     from skylane.demo_world import World, WorldSitl, sitl_config
 
     plan = Plan.read(run_dir / "plan.json")
@@ -70,9 +81,26 @@ def world_main(run_dir: Path, names: list[str]) -> None:
         if t >= plan.duration_s and stop_box:
             stop_box[0].set()
 
-    world = World(plan, sitl, on_tick=on_tick)
+    appear_dir = run_dir / "appear"
+    appear_dir.mkdir(exist_ok=True)
+    seen: set[str] = set()
+
+    def appear_source() -> list[tuple[float, int]]:
+        """Groups the executor hosts had admitted: (time, vehicle index) files."""
+        out = []
+        for path in appear_dir.iterdir():
+            if path.suffix == "" and path.name not in seen:
+                seen.add(path.name)
+                out.append((float(path.read_text()), int(path.name)))
+        return out
+
+    world = World(plan, sitl, on_tick=on_tick, appear_source=appear_source)
     sitl.world = world
-    endpoint = parse_endpoint(f"udpout://127.0.0.1:{plan.mavlink_base_port}", sitl.n)
+    beats = len(names)  # ground, hosts, rogue: see beat_slot
+    paced = [0.0]
+    # the SITL listens on every vehicle's port from the start (udpin); each executor sends
+    # from an ephemeral port, so no port is bound late (and taken meanwhile)
+    endpoint = parse_endpoint(f"udpin://127.0.0.1:{plan.mavlink_base_port}", sitl.n)
 
     async def main() -> Any:
         stop = asyncio.Event()
@@ -84,7 +112,7 @@ def world_main(run_dir: Path, names: list[str]) -> None:
         await asyncio.to_thread(wait_ready, run_dir, names, 120.0)
         wall0[0] = time.monotonic()
         clock.publish(0.0)
-        return await serve(sitl, endpoint, plan.speedup, stop)
+        return await _serve_paced(sitl, endpoint, plan.speedup, stop, clock, beats, paced)
 
     stats = asyncio.run(main())
     truth = world.finish()
@@ -95,8 +123,65 @@ def world_main(run_dir: Path, names: list[str]) -> None:
         "realtime_factor": stats.realtime_factor,
         "frames_out": sitl.frames_out,
         "datagrams_in": sitl.datagrams_in,
+        "paced_wall_s": paced[0],
     }
     _write(run_dir / "world.json", doc)
+
+
+async def _serve_paced(
+    sitl: Any,
+    endpoint: Any,
+    speedup: float,
+    stop: asyncio.Event,
+    clock: SharedClock,
+    beats: int,
+    paced: list[float],
+) -> Any:
+    """:func:`sitl.server.serve`'s real-time loop, held back to the slowest process.
+
+    Simulated time follows the wall clock x ``speedup`` but never runs more than
+    PACE_BUDGET_S ahead of the slowest beat (the executors beat the time of the telemetry
+    they have taken in); a few ticks at a time, so that the vehicles' commands are read
+    between them.
+    """
+    from sitl.clock import RealtimeClock
+    from sitl.server import ServeStats
+    from sitl.udp_io import open_links
+
+    links = await open_links(endpoint, sitl.n, sitl.receive)
+    sitl.sink = lambda i, data: links[i].send(data)
+    stats = ServeStats()
+    rt = RealtimeClock(speedup, start_s=sitl.time_s)
+    wall0, tick = time.monotonic(), sitl.config.tick_s
+    try:
+        while not stop.is_set():
+            target = rt.now_s()
+            if target - sitl.time_s > 50 * tick:  # behind: let simulated time slip
+                rt = RealtimeClock(speedup, start_s=sitl.time_s)
+                target = sitl.time_s + tick
+            allowed = clock.slowest(beats) + PACE_BUDGET_S
+            n = min(sitl.stepper.due(min(target, allowed)), 5)
+            for _ in range(n):
+                sitl.tick()
+                stats.ticks += 1
+            if n == 0 and allowed < target:  # waiting for a starved process
+                t0 = time.monotonic()
+                await asyncio.sleep(0.001)
+                paced[0] += time.monotonic() - t0
+                continue
+            delay = rt.wall_delay_s(sitl.time_s + tick)
+            if delay > 0:
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(stop.wait(), timeout=delay)
+            else:
+                await asyncio.sleep(0)
+    finally:
+        for link in links:
+            link.close()
+        sitl.close()
+    stats.sim_s = sitl.time_s
+    stats.wall_s = time.monotonic() - wall0
+    return stats
 
 
 # ------------------------------------------------------------------------------- ground
@@ -146,10 +231,12 @@ def ground_main(run_dir: Path) -> None:
             sub = session.declare_subscriber(f"skylane/{plan.network}/alert/**", on_alert)
             _ready(run_dir, "ground")
             next_s = 0.0
+            slot = beat_slot("ground", plan)
             while not stop.is_set():
+                clock.beat(slot)
                 now = clock.sim_s()
                 if now < next_s:
-                    time.sleep(0.005)
+                    time.sleep(BEAT_WALL_S)
                     continue
                 next_s = now + 0.1
                 node.step()
@@ -184,14 +271,25 @@ def host_main(run_dir: Path, index: int) -> None:
     plan = Plan.read(run_dir / "plan.json")
     clock = SharedClock(run_dir / "clock.bin", plan.epoch_unix_s, plan.speedup)
     session = open_session(connect=[plan.zenoh_endpoint])
-    host = Host(plan, index, clock, session)
+    host = Host(plan, index, clock, session, run_dir)
+
+    async def beat() -> None:
+        slot = beat_slot("host", plan, index)
+        while True:
+            clock.beat(slot, host.caught_up_s())
+            await asyncio.sleep(BEAT_WALL_S)
 
     async def main() -> None:
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, host.stop.set)
         _ready(run_dir, f"host{index}")
-        await host.run()
+        beating = asyncio.create_task(beat())
+        try:
+            await host.run()
+            await host.stop.wait()  # keep beating until the end, or the SITL would wait
+        finally:
+            beating.cancel()
 
     try:
         asyncio.run(main())

@@ -140,6 +140,7 @@ class World:
         sample_every: int = 2,
         bin_s: float = 0.5,
         on_tick: Callable[[World], None] | None = None,
+        appear_source: Callable[[], list[tuple[float, int]]] | None = None,
     ) -> None:
         self.plan = plan
         self.sitl = sitl
@@ -153,16 +154,14 @@ class World:
             self.ids.append(plan.rogue.vehicle)
         self.rogue_index = plan.rogue.index if plan.rogue is not None else -1
         self.rogue_id = plan.rogue.vehicle if plan.rogue is not None else ""
-        self.appear = sorted(
-            [(v.appear_s, v.index, v.q_spawn_m, None) for v in plan.vehicles]
-            + (
-                [(plan.rogue.appear_s, plan.rogue.index, plan.rogue.q_spawn_m, plan.rogue)]
-                if plan.rogue is not None
-                else []
-            ),
-            key=lambda e: e[0],
-        )
-        self.next_appear = 0
+        # (time, index): the rogue on its schedule; the others when their group is admitted
+        self.appear: list[tuple[float, int]] = []
+        if plan.rogue is not None:
+            self.appear.append((plan.rogue.appear_s, plan.rogue.index))
+        self.spawn = {v.index: v.q_spawn_m for v in plan.vehicles}
+        if plan.rogue is not None:
+            self.spawn[plan.rogue.index] = plan.rogue.q_spawn_m
+        self.appear_source = appear_source
         self.active = np.zeros(plan.n_sitl, dtype=bool)
         self.ticks = 0
         self._bin: Bin | None = None
@@ -172,8 +171,14 @@ class World:
         self._link: Link = plan.link
 
     # -- events ---------------------------------------------------------------------------
-    def _appear(self, index: int, q_m: tuple[float, float, float], rogue: Any, now: float) -> None:
+    def schedule(self, t_s: float, index: int) -> None:
+        """Make vehicle ``index`` appear at its approach fix at simulated ``t_s``."""
+        self.appear.append((t_s, index))
+
+    def _appear(self, index: int, now: float) -> None:
         link = self.plan.link_at(now)
+        q_m = self.spawn[index]
+        rogue = self.plan.rogue if index == self.rogue_index else None
         if rogue is not None:
             speed = rogue.speed_mps
             course = math.radians(90.0 - rogue.course_deg)  # ENU math angle
@@ -202,11 +207,16 @@ class World:
     # -- per tick -------------------------------------------------------------------------
     def after_tick(self) -> None:
         now = self.sitl.time_s
-        while self.next_appear < len(self.appear) and self.appear[self.next_appear][0] <= now:
-            _, index, q_m, rogue = self.appear[self.next_appear]
-            self._appear(index, q_m, rogue, now)
-            self.next_appear += 1
         self.ticks += 1
+        if self.appear_source is not None and self.ticks % 5 == 0:
+            self.appear += self.appear_source()
+        if self.appear:
+            due = [e for e in self.appear if e[0] <= now]
+            if due:
+                self.appear = [e for e in self.appear if e[0] > now]
+                for _, index in sorted(due):
+                    if not self.active[index] and self.ids[index] not in self.truth.appeared:
+                        self._appear(index, now)
         if self.ticks % self.sample_every == 0 and self.active.any():
             self._sample(now)
         if self.on_tick is not None:
@@ -248,7 +258,11 @@ class World:
                 self.truth.entered[vid] = now
                 if self.rogue_index >= 0 and vid == self.ids[self.rogue_index]:
                     self.truth.rogue_entered_s = now
-        qi, pi = q[inside], p[inside]
+        # the paper's metrics are over the admitted vehicles; the rogue is reported apart
+        # (rogue_min_distance_m), and entered/exited above
+        flying = [k for k, vid in enumerate(ids) if vid != self.rogue_id]
+        ids = [ids[k] for k in flying]
+        qi, pi = q[inside][flying], p[inside][flying]
         speed = np.linalg.norm(pi, axis=1)
         if self.plan.swap is not None and now >= self._next_speed_s:
             self._next_speed_s += 1.0

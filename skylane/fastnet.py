@@ -20,6 +20,7 @@ After each step (protocols.sim.rk4_step):
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -151,10 +152,16 @@ class NetworkSim:
     def _near_links(self) -> list[list[int]]:
         """For each link, the other links whose tubes come within r* + margin of it.
 
-        Tested on points of each tube: its corners (vertices of the polytope) and a grid of
-        points along its axis are carried into the other link's grown tube.
+        Bounding spheres (from the tube's vertices) rule most pairs out; for the rest, points
+        of link j's tube (its vertices and a seeded sample, ~10 m apart) are carried into link
+        k's grown tube.
         """
         pts = [self._tube_points(k) for k in range(len(self.links))]
+        centre = [pt.mean(axis=0) for pt in pts]
+        radius = [
+            float(np.linalg.norm(pt - c, axis=1).max()) for pt, c in zip(pts, centre, strict=True)
+        ]
+        grow = [lk.r_star_m + self.margin_m for lk in self.links]
         near: list[list[int]] = []
         for k in range(len(self.links)):
             a, b = self.halfspaces[k]
@@ -162,20 +169,31 @@ class NetworkSim:
                 [
                     j
                     for j in range(len(self.links))
-                    if j != k and bool(((self.to_link(k, pts[j]) @ a.T) <= b).all(axis=1).any())
+                    if j != k
+                    and float(np.linalg.norm(centre[j] - centre[k]))
+                    <= radius[j] + radius[k] + grow[k]
+                    and bool(((self.to_link(k, pts[j]) @ a.T) <= b).all(axis=1).any())
                 ]
             )
         return near
 
     def _tube_points(self, k: int) -> FloatArray:
-        lk = self.links[k]
-        rng = np.random.default_rng(k)
-        a, b = tube_halfspaces(lk)
-        # sample the tube densely: random points in a bounding box, kept if inside
-        span = np.abs(b).max() + 1.0
-        cand = rng.uniform(-span, span, size=(20000, 3))
+        """Vertices of link k's tube and a seeded sample of its inside, reference frame."""
+        a, b = tube_halfspaces(self.links[k])
+        verts = []
+        for rows in itertools.combinations(range(len(b)), 3):
+            m = a[list(rows)]
+            if abs(np.linalg.det(m)) < 1e-9:
+                continue
+            v = np.linalg.solve(m, b[list(rows)])
+            if (a @ v <= b + 1e-6).all():
+                verts.append(v)
+        vs = np.array(verts)
+        lo, hi = vs.min(axis=0), vs.max(axis=0)
+        n = int(min(max(np.prod(hi - lo) / 10.0**3, 100.0), 100_000))
+        cand = np.random.default_rng(k).uniform(lo, hi, size=(n, 3))
         inside = cand[(cand @ a.T <= b).all(axis=1)]
-        return self.from_link(k, inside)
+        return self.from_link(k, np.concatenate([vs, inside]))
 
     # -- vehicles ---------------------------------------------------------------------------
     @property

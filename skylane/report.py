@@ -64,8 +64,7 @@ def summarise(plan: Plan, results: dict[str, Any]) -> dict[str, Any]:
         }
         for a in alerts
         if a.get("kind") in VIOLATION_KINDS
-        and a.get("vehicle") != rogue_id
-        and a.get("other", "") != rogue_id
+        and not (rogue_id and a.get("vehicle") == rogue_id)  # its own, not the protocol's
     ]
     violations = [v for v in world.get("violations", []) if v.get("vehicle") != rogue_id]
     violations += monitor_violations
@@ -82,7 +81,9 @@ def summarise(plan: Plan, results: dict[str, Any]) -> dict[str, Any]:
     vehicles: dict[str, Any] = {}
     for h in range(plan.hosts):
         vehicles.update((results.get(f"host{h}") or {}).get("vehicles", {}))
-    joins = [v["protocol_after_wall_s"] for v in vehicles.values() if v.get("protocol_after_wall_s")]
+    joins = [
+        v["protocol_after_wall_s"] for v in vehicles.values() if v.get("protocol_after_wall_s")
+    ]
     failsafes = {k: v["failsafe"] for k, v in vehicles.items() if v.get("failsafe")}
     report: dict[str, Any] = {
         "mode": plan.mode,
@@ -139,7 +140,7 @@ def summarise(plan: Plan, results: dict[str, Any]) -> dict[str, Any]:
 def _swap_summary(plan: Plan, world: dict[str, Any], reply: Any) -> dict[str, Any]:
     assert plan.swap is not None
     target = float(np.linalg.norm(plan.swap.v_hat_mps))
-    settle_s = 60.0
+    settle_s = 45.0
     final: dict[str, float] = {}
     for vid, samples in world.get("speeds", {}).items():
         after = [(t, v) for t, v in samples if t >= plan.swap.at_s]
@@ -224,10 +225,16 @@ def make_plots(plan: Plan, results: dict[str, Any], out: Path) -> list[str]:
 
     snaps = world.get("snapshots", [])
     if snaps:
-        pick = snaps if len(snaps) <= 12 else [snaps[i] for i in np.linspace(0, len(snaps) - 1, 12).round().astype(int)]
+        pick = (
+            snaps
+            if len(snaps) <= 12
+            else [snaps[i] for i in np.linspace(0, len(snaps) - 1, 12).round().astype(int)]
+        )
         ncol = 3
         nrow = math.ceil(len(pick) / ncol)
-        fig, axes = plt.subplots(nrow, ncol, figsize=(11, 1.6 * nrow + 0.6), sharex=True, sharey=True, squeeze=False)
+        fig, axes = plt.subplots(
+            nrow, ncol, figsize=(11, 1.6 * nrow + 0.6), sharex=True, sharey=True, squeeze=False
+        )
         x_exit = float(link.exit.b_m[0])
         y_wall = float(link.wall_offsets_m.max())
         for ax, snap in zip(axes.flat, pick, strict=False):
@@ -239,7 +246,7 @@ def make_plots(plan: Plan, results: dict[str, Any], out: Path) -> list[str]:
             ax.set_title(f"t = {snap['t_s']:.0f} s ({len(q)} inside)", fontsize=8)
             ax.set_xlim(0, x_exit)
             ax.set_ylim(-y_wall - 5, y_wall + 5)
-        for ax in axes.flat[len(pick):]:
+        for ax in axes.flat[len(pick) :]:
             ax.axis("off")
         fig.supxlabel("x along the link [m]")
         fig.supylabel("y [m]")
@@ -266,8 +273,8 @@ def markdown(r: dict[str, Any], figures: list[str]) -> str:
         f"(speed-up {r['speedup']:g}); {r['vehicles_per_period']} vehicles per "
         f"{r['period_s']:g} s.",
         "",
-        f"Metrics: {r['metrics_source']}; the ground monitor's view (from the states the "
-        "executors published) beside them.",
+        f"Metrics: {r['metrics_source']}, admitted vehicles only; the ground monitor's view "
+        "(from the published states, a rogue included) beside them.",
         "",
         "| | SITL truth | ground monitor | bound |",
         "|---|---|---|---|",
@@ -289,8 +296,8 @@ def markdown(r: dict[str, Any], figures: list[str]) -> str:
     ]
     if r.get("late_joiner_max_s") is not None:
         lines += [
-            f"Every executor started after the broadcast; the slowest had the protocol "
-            f"{r['late_joiner_max_s']:.3f} s (wall) after it started.",
+            f"Every executor joined after the broadcast; the slowest had the protocol "
+            f"{r['late_joiner_max_s']:.3f} s (wall) after its Zenoh session opened.",
             "",
         ]
     if r.get("rogue"):

@@ -195,3 +195,12 @@ def test_cli_json_and_plot(tmp_path: Path) -> None:
     assert doc["grid"] and all("safe" in c for c in doc["grid"])
     assert doc["empirical_best"]["per_hour"] == max(c["per_hour"] for c in doc["grid"] if c["safe"])
     assert out.stat().st_size > 1000 and out.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_cli_errors_are_one_line(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    from skylane.cli import main
+
+    assert main(["capacity", str(tmp_path / "missing.json")]) == 2
+    assert main(["capacity", str(PAPER), "--periods-s", "1.3", "--dt-s", "0.5"]) == 2
+    err = capsys.readouterr().err
+    assert "missing.json" in err and "multiple of --dt-s" in err

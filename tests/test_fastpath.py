@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -9,6 +11,8 @@ from protocols.geometry import in_junction
 from protocols.link import Network
 from skylane.fastnet import NetworkSim
 from skylane.gridnet import grid_network, link_count
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
@@ -100,3 +104,113 @@ def test_neighbours_across_links_repel(small) -> None:  # type: ignore[no-untype
     groups = sim._groups()
     u = sim.acceleration(sim.q, sim.p, groups)
     assert u[0, 2] < -0.1 and u[1, 2] > 0.1  # pushed apart vertically
+
+
+# --- the fast path and the executor path agree -----------------------------------------------
+def _executor_path(link, q0, p0, dt_s, duration_s):  # type: ignore[no-untyped-def]
+    """Fly the vehicles with one onboard executor each (pure step, no sockets).
+
+    Each executor gets its own telemetry (geodetic position, NED velocity) and the others as
+    Zenoh-state neighbours, every ``dt_s``; its guidance's acceleration (the protocol's u,
+    in NED) is held over the step of an exact double integrator (zero-order hold).
+    Returns positions (K, N, 3) in the link frame and the u the executors flew (K-1, N, 3).
+    """
+    from onboard.executor import ExecutorConfig, Phase, initial_state, step
+    from onboard.guidance import ned_to_link_rotation
+    from onboard.types import (
+        AutopilotKind,
+        AutopilotStatus,
+        Inputs,
+        NeighbourObservation,
+        OwnTelemetry,
+        ProtocolOffer,
+    )
+    from protocols.frames import link_to_geodetic, link_to_ned_vectors
+
+    n = q0.shape[0]
+    cfgs = [
+        ExecutorConfig(f"v{i}", link.network, AutopilotKind.ARDUCOPTER, route=(link.link_id,))
+        for i in range(n)
+    ]
+    states = [initial_state(c) for c in cfgs]
+    t0 = 1_765_600_000.0
+    q, p = q0.copy(), p0.copy()
+    qs, us = [q.copy()], []
+    for k in range(round(duration_s / dt_s)):
+        now = t0 + k * dt_s
+        lat, lon, alt = link_to_geodetic(q, link)
+        vel = link_to_ned_vectors(p, link, lat_deg=lat, lon_deg=lon)
+        seen = [
+            NeighbourObservation("zenoh", f"v{j}", now, float(lat[j]), float(lon[j]),
+                                 float(alt[j]), tuple(float(x) for x in vel[j]))
+            for j in range(n)
+        ]  # fmt: skip
+        u = np.zeros((n, 3))
+        for i in range(n):
+            tel = OwnTelemetry(now, float(lat[i]), float(lon[i]), float(alt[i]),
+                               tuple(float(x) for x in vel[i]))  # fmt: skip
+            inputs = Inputs(
+                tel,
+                AutopilotStatus(now, "GUIDED", True),
+                neighbours=tuple(o for j, o in enumerate(seen) if j != i),
+                protocols=(ProtocolOffer(t0, "test", link.document),) if k == 0 else (),
+                source_seen_s=(("zenoh", now),),
+            )
+            states[i], out = step(states[i], inputs, now, cfgs[i])
+            assert states[i].phase is Phase.FOLLOWING, (states[i].phase, states[i].failsafe_reason)
+            assert out.guidance is not None
+            rot = ned_to_link_rotation(tel, link)
+            u[i] = np.asarray(out.guidance.accel_ned_mps2) @ rot
+        q = q + p * dt_s + 0.5 * u * dt_s**2
+        p = p + u * dt_s
+        qs.append(q.copy())
+        us.append(u)
+    return np.array(qs), np.array(us)
+
+
+def _fast_path(link, q0, p0, dt_s, duration_s, *, rk4):  # type: ignore[no-untyped-def]
+    """The same vehicles in NetworkSim: its RK4 step, or its law held over each step."""
+    net = Network(link.network, {link.link_id: link})
+    sim = NetworkSim(net, dt_s=dt_s, seed=0, entries=False)
+    sim.add(link.link_id, q0, p0)
+    qs, us = [sim.to_link(0, sim.q)], []
+    for _ in range(round(duration_s / dt_s)):
+        if rk4:
+            sim.step()
+        else:
+            u = sim.acceleration(sim.q, sim.p, sim._groups())
+            sim.q = sim.q + sim.p * dt_s + 0.5 * u * dt_s**2
+            sim.p = sim.p + u * dt_s
+            us.append(u @ sim.rot[0].T)
+        qs.append(sim.to_link(0, sim.q))
+    return np.array(qs), (np.array(us) if us else None)
+
+
+@pytest.mark.timeout(300)
+def test_fast_path_and_executor_path_agree() -> None:
+    from protocols import load_link
+
+    link = load_link(ROOT / "examples" / "paper-link.json")
+    # three vehicles closer than r* (pair terms act), one in the wall layer (|z| > 20 m)
+    q0 = np.array([[100.0, 5.0, 0.0], [106.0, -2.0, 3.0], [98.0, 9.0, -26.0]])
+    p0 = np.array([[11.0, 0.5, 0.0], [9.5, -0.3, 0.2], [10.0, 0.0, 0.8]])
+    dt, duration = 0.1, 20.0
+    q_ex, u_ex = _executor_path(link, q0, p0, dt, duration)
+    # the same integrator: the executor flies the fast path's law, up to its NED -> link
+    # rotation cached per 0.001 deg cell (onboard.guidance: the frame turns <= 1.6e-5 rad in
+    # a cell, so u moves by <= K |p| 1.6e-5 ~ 2e-5 m/s^2, and q by ~1e-4 m in 20 s)
+    q_zoh, u_zoh = _fast_path(link, q0, p0, dt, duration, rk4=False)
+    np.testing.assert_allclose(u_ex, u_zoh, rtol=0, atol=5e-5)
+    np.testing.assert_allclose(q_ex, q_zoh, rtol=0, atol=2e-3)
+    # against the fast path's RK4: the difference is the hold's integration error, O(dt)
+    err = [
+        np.abs(_fast_path(link, q0, p0, h, duration, rk4=True)[0][-1] - q_zoh_h[-1]).max()
+        for h, q_zoh_h in (
+            (dt, q_zoh),
+            (dt / 2, _fast_path(link, q0, p0, dt / 2, duration, rk4=False)[0]),
+        )
+    ]
+    # (measured 0.68 m at dt = 0.1 s and 0.33 m at 0.05 s after 20 s and ~200 m flown)
+    assert err[0] < 1.0
+    assert 1.6 < err[0] / err[1] < 2.5  # first order in dt: it is the hold's integration error
+    assert np.abs(q_ex[-1] - q_ex[0]).max() > 150.0  # they did fly

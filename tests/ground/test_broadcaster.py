@@ -135,3 +135,28 @@ def test_motion_track_residual_is_the_unexplained_acceleration() -> None:
     ok = MotionTrack("L1", c)
     out = [ok.add(0.1 * k, np.array([12.0, 0.0, 0.0]) + 0.1 * k * u, u) for k in range(40)]
     assert_allclose([v.residual_mps2 for v in out if v is not None], 0.0, atol=1e-9)
+
+
+def test_with_a_signer_every_publication_is_a_verifiable_envelope(demo_network, tmp_path) -> None:
+    """`skylane ground --key`: what the ground puts (and answers) verifies against the key's
+    trust store, and a swap is signed too."""
+    from protocols.keys import TrustStore, load_private_key, write_key_pair
+    from protocols.signing import Signer, verify_envelope
+
+    pair = write_key_pair(tmp_path)
+    signer = Signer(load_private_key(pair.private_path))
+    station = GroundStation(demo_network, clock=lambda: 1.0e9, lambda_for=lambda _: 10.0,
+                            signer=signer)  # fmt: skip
+    store = TrustStore(tmp_path)
+    for (_, payload), link in zip(
+        station.protocol_publications(), demo_network.links.values(), strict=True
+    ):
+        got = verify_envelope(payload, store, now_unix_s=1.0e9, flown_version=None)
+        assert link_to_document(got) == link_to_document(link)
+        assert payload == protocol_bytes(link, signer)
+    lid, link = next(iter(demo_network.links.items()))
+    doc = link_to_document(link)
+    reply, pubs = station.on_swap(lid, json.dumps(doc).encode())
+    assert json.loads(reply)["ok"]
+    swapped = verify_envelope(pubs[0][1], store, now_unix_s=1.0e9, flown_version=link.version)
+    assert swapped.version == link.version + 1

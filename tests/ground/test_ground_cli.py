@@ -189,3 +189,13 @@ def test_bad_routes_file_exits_2_with_one_line_per_problem(tmp_path: Path, capsy
     assert rc == 2
     lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 2 and all(line.startswith(f"{routes}: routes.u") for line in lines)
+
+
+def test_unusable_signing_key_is_one_line_exit_2(tmp_path: Path, capsys) -> None:
+    net = tmp_path / "net.json"
+    net.write_text(json.dumps(paper_doc()))
+    bad = tmp_path / "bad.key"
+    bad.write_text("not a key")
+    assert main(["ground", "--network", str(net), "--key", str(bad), "--no-view"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(str(bad)) and "\n" not in err

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pymap3d
 import pytest
 from numpy.testing import assert_allclose
@@ -92,7 +93,17 @@ def test_multicopters_get_velocity_and_acceleration(kind: AutopilotKind) -> None
     (target,) = cmds
     assert isinstance(target, PositionTargetLocalNed)
     assert target.type_mask == TYPE_MASK_VEL_ACCEL and target.frame == 1
-    assert target.vel_ned_mps == G.vel_ned_mps and target.accel_ned_mps2 == G.accel_ned_mps2
+    assert target.vel_ned_mps == G.vel_ned_mps
+    if kind is AutopilotKind.ARDUCOPTER:
+        assert target.accel_ned_mps2 == G.accel_ned_mps2
+    else:  # PX4: plus the drag feed-forward on the horizontal axes (real PX4, docs)
+        k = Adapter(kind).px4_mc_drag_ff_per_s
+        expected = (
+            G.accel_ned_mps2[0] + k * G.vel_ned_mps[0],
+            G.accel_ned_mps2[1] + k * G.vel_ned_mps[1],
+            G.accel_ned_mps2[2],
+        )
+        np.testing.assert_allclose(target.accel_ned_mps2, expected)
 
 
 def test_px4_fixed_wing_carrot_is_ahead_on_the_course_and_trim_is_rate_limited() -> None:

@@ -12,6 +12,7 @@ import json
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -22,6 +23,8 @@ from onboard.runner import RunnerConfig, start
 from onboard.zenoh_io import make_config
 from protocols import parse_link
 from protocols.frames import link_to_geodetic
+
+ROOT = Path(__file__).resolve().parents[2]
 
 
 async def _until(cond: Callable[[], Any], timeout_s: float = 15.0) -> Any:
@@ -123,3 +126,71 @@ def test_runner_flies_a_copter_and_yields_to_the_pilot(make_doc, free_port, fake
     assert sp.vy == pytest.approx(10.0, abs=0.5)  # east at |v_hat| in NED
     seqs = [s["seq"] for s in states]
     assert seqs == sorted(seqs) and len(seqs) >= 2
+
+
+@pytest.mark.timeout(60)
+def test_watchdog_hands_back_when_the_step_loop_stalls(make_doc, free_port, fake_autopilot) -> None:  # type: ignore[no-untyped-def]
+    """ArduPlane has no GUIDED timeout: if nothing steps the executor (no telemetry drives it
+    and the timer step is far away), the runner's watchdog must hand back (LOITER) and stop
+    commanding, without any step running."""
+    doc = make_doc()
+    link = parse_link(doc)
+    lat, lon, alt = link_to_geodetic(np.array([[100.0, 0.0, 0.0]]), link)
+    fake = fake_autopilot(
+        mav_type=1, autopilot=3, custom_mode=15, params={"AIRSPEED_MIN": 5, "AIRSPEED_MAX": 30}
+    )  # an ArduPlane in GUIDED, armed
+    fake.position = (float(lat[0]), float(lon[0]), float(alt[0]), (0.0, 10.0, 0.0))
+    mport = free_port()
+    cfg = RunnerConfig(
+        mavlink=f"udpin://127.0.0.1:{mport}",
+        vehicle="uav1",
+        network="purdue-demo",
+        route=("L1",),
+        zenoh=False,
+        protocol_files=(str(ROOT / "examples" / "paper-link.json"),),
+        rate_hz=0.01,  # the timer step would come only after 100 s
+        watchdog_s=0.5,
+    )
+    positions = threading.Event()
+    positions.set()
+
+    def guided_changes() -> list[Any]:
+        return [m for m in fake.of_type("COMMAND_INT") if m.command in (43000, 43001, 43002)]
+
+    async def scenario() -> tuple[str, float, int]:
+        fake.connect_to(mport)
+        stop = asyncio.Event()
+
+        async def pump() -> None:
+            while not stop.is_set():
+                fake.pump(position=positions.is_set())
+                await asyncio.sleep(0.05)
+
+        async with contextlib.AsyncExitStack() as stack:
+            pumping = asyncio.create_task(pump())
+            runner = await start(cfg, stack)
+            running = asyncio.create_task(runner.run(stop))
+            try:
+                await _until(lambda: runner.state.phase.value == "FOLLOWING" and guided_changes())
+                positions.clear()  # telemetry stops: nothing steps the executor any more
+                await _until(lambda: runner.state.phase.value == "FAILSAFE", timeout_s=5.0)
+                gap = runner.clock() - runner.last_tick_s  # since the last step that ran
+                kind = runner.state.failsafe_kind  # set only by the step's own failsafes
+                await _until(lambda: fake.custom_mode == 12, timeout_s=5.0)  # LOITER reached it
+                n = len(guided_changes())
+            finally:
+                stop.set()
+                await running
+                await pumping
+            return kind, gap, n
+
+    try:
+        kind, gap_s, n_commands = asyncio.run(scenario())
+        fake.pump(position=False)
+    finally:
+        fake.close()
+    assert kind == ""  # no step ran into a failsafe: the watchdog acted
+    assert cfg.watchdog_s < gap_s < cfg.watchdog_s + 1.0  # within its period (0.5 s / 2)
+    assert len(guided_changes()) == n_commands  # nothing commanded after the hand-back
+    set_modes = [m for m in fake.of_type("COMMAND_LONG") if m.command == 176]
+    assert set_modes and set_modes[-1].param2 == 12  # DO_SET_MODE LOITER

@@ -18,6 +18,7 @@ from sitl.autopilot import AutopilotConfig
 from sitl.flavours import FLAVOURS, Msg, Result, px4_mode
 from sitl.mavlink_io import MSG_CLASSES, PACKERS, Geodesy, VehicleLink, frame_bytes
 from sitl.params import encode_bytewise
+from sitl.px4_response import fw_flown_airspeed
 from sitl.sensors import SensorConfig
 from sitl.server import Sitl, SitlConfig, VehicleSpec
 
@@ -290,7 +291,10 @@ def test_guided_change_heading_turns_with_the_bank_limit_and_never_times_out(
         math.atan(accel_mps2 / G), math.radians(g.sitl.autopilots[0].params["ROLL_LIMIT_DEG"])
     )
     assert max(banks) <= limit + 1e-9
-    assert max(banks) >= 0.9 * limit  # the turn is bank limited for a 90 deg change
+    # bank limited unless the course loop asks for less (the real ArduPlane's course PID,
+    # fitted in sitl.server.ARDUPLANE_RESPONSE, banks ~34 deg for a 90 deg change at 20 m/s)
+    demand = math.atan(20.0 * g.sitl.swarm.fw.heading_kp * (math.pi / 2) / G)
+    assert max(banks) >= 0.8 * min(limit, demand)  # the bank lags (tau_bank_s)
     g.advance(60.0)  # ArduPlane has no GUIDED timeout: the heading is still held
     assert_allclose(course_deg(g.swarm.vel_enu_mps[0]), 90.0, atol=0.5)
     assert g.heartbeat().custom_mode == 15
@@ -308,7 +312,7 @@ def test_guided_change_speed_and_altitude_converge_within_limits() -> None:
     assert max(climbs) <= 1.0 + 1e-6
     assert_allclose(float(g.swarm.airspeed_mps[0]), 15.0, atol=0.05)
     assert g.cmd_int(43001, 0, 0, 0.0, 6, 300.0) == Result.ACCEPTED  # 0: the fastest climb
-    g.advance(6.0)
+    g.advance(12.0)  # the climb rate's lag: tau_climb_s 1.9 s (fitted to the real ArduPlane)
     assert_allclose(float(g.swarm.vel_enu_mps[0][2]), g.swarm.fw.climb_max_mps, rtol=0.01)
     g.advance(60.0)
     assert_allclose(float(g.swarm.pos_enu_m[0][2]), 300.0, atol=0.5)
@@ -411,7 +415,8 @@ def test_px4_offboard_needs_a_recent_setpoint_and_falls_back_after_com_of_loss_t
         _sp_vel(g, 2.0)
         g.advance(0.05)
     assert g.heartbeat().custom_mode == px4_mode(6)
-    assert_allclose(g.swarm.vel_enu_mps[0][1], 2.0, atol=0.1)
+    # 2 s in: PX4's velocity loop holds ~75-85 % of the command (real SITL, px4_response.py)
+    assert 0.7 * 2.0 < g.swarm.vel_enu_mps[0][1] < 0.9 * 2.0
     loss_t = g.sitl.autopilots[0].params["COM_OF_LOSS_T"]
     g.advance(loss_t - 0.15)
     assert g.sitl.autopilots[0].mode.name == "OFFBOARD"
@@ -460,7 +465,10 @@ def test_px4_fixed_wing_follows_carrots_at_trim_and_ignores_velocity_only() -> N
         g.advance(0.05)
     assert_allclose(course_deg(g.swarm.vel_enu_mps[0]), 90.0, atol=2.0)
     assert_allclose(float(g.swarm.pos_enu_m[0][1]), 300.0, atol=3.0)
-    assert_allclose(float(g.swarm.airspeed_mps[0]), ap.params["FW_AIRSPD_TRIM"], atol=0.1)
+    # at the speed the real SIH airframe reaches for the trim (sitl/px4_response.py)
+    flown = fw_flown_airspeed(ap.params["FW_AIRSPD_TRIM"])
+    assert flown < ap.params["FW_AIRSPD_TRIM"]
+    assert_allclose(float(g.swarm.airspeed_mps[0]), flown, atol=0.1)
     assert g.cmd(178, 0, 18.0, -1) == Result.ACCEPTED  # accepted, and ignored in OFFBOARD
     g.send(mav.MAVLink_param_set_message(1, 1, b"FW_AIRSPD_TRIM", 18.0, 9))
     for _ in range(300):
@@ -471,7 +479,8 @@ def test_px4_fixed_wing_follows_carrots_at_trim_and_ignores_velocity_only() -> N
             )
         )
         g.advance(0.05)
-    assert_allclose(float(g.swarm.airspeed_mps[0]), 18.0, atol=0.1)
+    # TECS filters the speed (tau 4 s, as the real one): 15 s get within 0.2 m/s
+    assert_allclose(float(g.swarm.airspeed_mps[0]), fw_flown_airspeed(18.0), atol=0.2)
 
 
 def test_px4_takeoff_climbs_to_mis_takeoff_alt_then_holds() -> None:

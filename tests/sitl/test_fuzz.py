@@ -25,8 +25,10 @@ from sitl.mavlink_io import Geodesy
 from sitl.server import BackgroundSitl, SitlConfig, VehicleSpec
 from sitl.udp_io import free_udp_port_base
 
-N_FRAMES = 10_000
-pytestmark = pytest.mark.timeout(120)
+# `make fuzz` (SKYLANE_FUZZ=long) sends 10^5 frames; the normal test run 10^4.
+LONG = os.environ.get("SKYLANE_FUZZ") == "long"
+N_FRAMES = 100_000 if LONG else 10_000
+pytestmark = pytest.mark.timeout(1200 if LONG else 120)
 WILD = [0.0, 1.0, -1.0, np.nan, np.inf, -np.inf, 1e30, -1e30, 21196.0, 360.0, 400.0, 1e6]
 
 

@@ -1,0 +1,105 @@
+"""End to end: the paper's experiment through Zenoh and MAVLink (issue 5 Checks).
+
+Each scenario runs ``skylane.demo.run`` once (separate OS processes: ground, SITL,
+executor hosts, a rogue script) at a speed-up and the tests read its report.json. Nothing
+here sleeps: the demo's own processes wait on the shared simulated clock, and every result
+is checked after the run.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from skylane.demo import DemoOptions, run
+
+SPEEDUP = 4.0
+
+
+@pytest.fixture(scope="module")
+def paper_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """3 simulated minutes, M = 2, T = 20, a rogue crossing the link from 48 s."""
+    out = tmp_path_factory.mktemp("demo-paper")
+    opts = DemoOptions(
+        minutes=3.0, speedup=SPEEDUP, out=out, per_period=2, period_s=20.0, rogue_at_s=48.0
+    )
+    report = run(opts)
+    on_disk = json.loads((out / "report.json").read_text())
+    assert on_disk["entered"] == report["entered"]
+    report["_out"] = out
+    return report
+
+
+@pytest.fixture(scope="module")
+def swap_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """2 simulated minutes with the operator's swap to v_hat = [15, 0, 0] at 30 s."""
+    out = tmp_path_factory.mktemp("demo-swap")
+    opts = DemoOptions(minutes=2.0, speedup=SPEEDUP, out=out, swap_at_s=30.0, plots=False)
+    return run(opts)
+
+
+@pytest.mark.timeout(420)
+def test_the_paper_link_admits_and_keeps_the_bounds(paper_run: dict[str, Any]) -> None:
+    r = paper_run
+    assert r["mode"] == "transports"
+    assert r["entered"] >= 16, r["entered"]
+    assert [v for v in r["violations"]] == []
+    assert r["min_separation_m"] >= r["d_min_m"] == 1.5
+    assert 5.0 <= r["min_speed_mps"] <= r["max_speed_mps"] <= 25.0
+    assert r["min_wall_distance_m"] >= r["d_b_min_m"]
+    # every vehicle that entered has exited or is still in the link
+    assert r["unaccounted"] == []
+    assert r["exited"] + r["in_link_at_end"] == r["entered"]
+    # the monitor saw the same flights from the published states
+    mon = r["monitor"]
+    assert mon["min_separation_m"] >= 1.5
+    assert 5.0 <= mon["min_speed_mps"] <= mon["max_speed_mps"] <= 25.0
+    for name in ("separation.png", "speed.png", "hamiltonian.png", "snapshots.png"):
+        assert (r["_out"] / name).stat().st_size > 1000
+    assert "min separation" in (r["_out"] / "report.md").read_text()
+
+
+@pytest.mark.timeout(420)
+def test_a_rogue_is_alerted_within_2_s_and_avoided(paper_run: dict[str, Any]) -> None:
+    rogue = paper_run["rogue"]
+    assert rogue["entered_s"] is not None, "the rogue never crossed the link"
+    assert rogue["first_alert_s"] is not None, "no rogue alert"
+    assert 0.0 <= rogue["alert_delay_s"] <= 2.0
+    assert rogue["min_distance_to_others_m"] >= paper_run["d_min_m"]
+    # and it is the only rogue: admitted vehicles are never called one
+    rogues = {a["vehicle"] for a in paper_run["alerts"] if a["kind"] == "rogue"}
+    assert rogues == {rogue["vehicle"]}
+
+
+@pytest.mark.timeout(420)
+def test_late_joiners_have_the_protocol_within_1_s(paper_run: dict[str, Any]) -> None:
+    # every executor joins after the ground's broadcast and gets the protocol by query
+    assert paper_run["late_joiner_max_s"] is not None
+    assert paper_run["late_joiner_max_s"] < 1.0
+
+
+@pytest.mark.timeout(420)
+def test_a_protocol_swap_is_followed_without_violation(swap_run: dict[str, Any]) -> None:
+    s = swap_run["swap"]
+    assert s["reply"]["ok"] is True and s["reply"]["version"] == 2
+    assert s["final_speed_mps"], "no vehicle flew long enough after the swap"
+    for vehicle, speed in s["final_speed_mps"].items():
+        assert abs(speed - 15.0) <= 0.5, (vehicle, speed)
+    assert [v for v in swap_run["violations"] if v["source"] == "ground monitor"] == []
+    assert swap_run["violations"] == []
+    assert swap_run["max_speed_mps"] <= 25.0
+
+
+def test_the_report_has_the_documented_keys(paper_run: dict[str, Any]) -> None:
+    keys = {
+        "mode", "simulated_s", "entered", "exited", "rate_per_hour", "min_separation_m",
+        "min_speed_mps", "max_speed_mps", "min_wall_distance_m", "max_hamiltonian",
+        "violations", "alerts",
+    }  # fmt: skip
+    on_disk = json.loads(Path(paper_run["_out"], "report.json").read_text())
+    assert keys <= set(on_disk)
+    assert on_disk["simulated_s"] >= 179.0
+    assert on_disk["rate_per_hour"] == pytest.approx(3600 * on_disk["entered"] / 180.0, rel=0.01)

@@ -1,0 +1,294 @@
+"""Flights of ``skylane onboard`` and ``skylane ground`` with real ArduPlane / ArduCopter SITLs.
+
+Each flight starts three real ArduPilot instances (``-I0..2``, ``--speedup 10``, scratch
+directories), arms them as soon as the firmware allows, takes them off (ArduPlane TAKEOFF
+mode, ArduCopter GUIDED + NAV_TAKEOFF) and hands each to its own ``skylane onboard``
+subprocess (``--mavlink udpin`` on the instance's ``--serial0``, ``--speedup 10``), with one
+``skylane ground`` subprocess broadcasting the link over Zenoh on tcp/127.0.0.1 (scouting
+off). The planes enter 20 simulated seconds apart. This test watches every vehicle on its own
+MAVLink link (``--serial1``) and the Zenoh states and alerts. One flight per airframe is shared
+by the checks (module fixtures); every process is killed in the fixtures' ``finally``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pymap3d
+import pytest
+from ardupilot_kit import (
+    ArduPilot,
+    Sample,
+    free_tcp_port,
+    wait_for,
+)
+
+from protocols import load_link
+from protocols.frames import geodetic_to_link
+from protocols.geometry import inside_tube
+from protocols.link import Link
+
+ROOT = Path(__file__).resolve().parents[2]
+DATA = ROOT / "tests" / "data" / "real"
+SPEEDUP = 10.0  # boot, sensor settling and arming checks
+# from the first take-off on (all instances alike), and the executors' --speedup: the
+# executor's 0.5 s telemetry timeout becomes 0.5 / N s of wall time, and at N = 5 a loaded
+# 2-core machine stalled a process that long (measured); SKYLANE_REAL_SPEEDUP overrides
+FLIGHT_SPEEDUP = float(os.environ.get("SKYLANE_REAL_SPEEDUP", "2"))
+#: a host busier than this (1-minute load per core) cannot keep real-time SITLs and their
+#: executors on time: the flights would judge its scheduler, so they are skipped
+#: (SKYLANE_REAL_MAX_LOAD overrides)
+MAX_LOAD_PER_CORE = float(os.environ.get("SKYLANE_REAL_MAX_LOAD", "2"))
+
+
+def skip_if_overloaded() -> None:
+    load = os.getloadavg()[0] / (os.cpu_count() or 1)
+    if load > MAX_LOAD_PER_CORE:
+        pytest.skip(f"host overloaded (load {load:.1f} per core > {MAX_LOAD_PER_CORE}): real-time "
+                    "SITL flights would fail on scheduling stalls, not on skylane")  # fmt: skip
+
+
+SKYLANE = [sys.executable, "-m", "skylane"]
+SETTLE_S = 25.0  # simulated seconds after entry before the speed is judged
+CHECK_S = 15.0  # simulated seconds of judged flight
+
+
+@dataclass
+class Flight:
+    """What one shared flight recorded."""
+
+    link: Link
+    aps: list[ArduPilot]
+    states: list[dict[str, Any]] = field(default_factory=list)
+    alerts: list[dict[str, Any]] = field(default_factory=list)
+    logs: dict[str, Path] = field(default_factory=dict)
+    following_wall_s: dict[str, float] = field(default_factory=dict)
+    end_wall_s: float = 0.0
+    wall_s: float = 0.0
+    end_logs: dict[str, str] = field(default_factory=dict)  # onboard logs at end_wall_s
+    provoked: bool = False
+
+    def log(self, name: str) -> str:
+        return self.logs[name].read_text(errors="replace")
+
+    def names(self) -> list[str]:
+        return [f"v{ap.sysid}" for ap in self.aps]
+
+
+def _popen(cmd: list[str], log: Path) -> subprocess.Popen[bytes]:
+    with log.open("wb") as f:
+        return subprocess.Popen(
+            cmd,
+            stdout=f,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            cwd=ROOT,
+        )
+
+
+def _kill(proc: subprocess.Popen[bytes]) -> None:
+    if proc.poll() is None:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            proc.wait(5)
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(5)
+
+
+def _onboard(
+    name: str, ap: ArduPilot, zport: int, log: Path, *extra: str
+) -> subprocess.Popen[bytes]:
+    cmd = [*SKYLANE, "-v", "onboard", "--mavlink", f"udpin://127.0.0.1:{ap.serial0_port}",
+           "--vehicle", name, "--network", "skylane-real", "--speedup", f"{FLIGHT_SPEEDUP:g}",
+           "--rate-hz", "50", *extra]  # fmt: skip
+    if zport:
+        cmd += ["--zenoh-connect", f"tcp/127.0.0.1:{zport}"]
+    return _popen(cmd, log)
+
+
+def _observe(zport: int, flight: Flight) -> Any:
+    from ground.zenoh_io import open_session
+
+    session = open_session(connect=[f"tcp/127.0.0.1:{zport}"])
+
+    def on_state(sample: Any) -> None:
+        doc = json.loads(sample.payload.to_bytes())
+        doc["wall_s"] = time.monotonic()
+        flight.states.append(doc)
+        if doc.get("state") == "FOLLOWING":
+            flight.following_wall_s.setdefault(doc["vehicle"], doc["wall_s"])
+
+    def on_alert(sample: Any) -> None:
+        flight.alerts.append(json.loads(sample.payload.to_bytes()))
+
+    subs = [
+        session.declare_subscriber("skylane/skylane-real/vehicle/*/state", on_state),
+        session.declare_subscriber("skylane/skylane-real/alert/**", on_alert),
+    ]
+    return session, subs
+
+
+def _boot_at(samples: list[Sample], wall_s: float) -> float:
+    """The autopilot's boot time at a wall time (of the last sample received by then)."""
+    before = [s for s in samples if s.wall_s <= wall_s]
+    return (before[-1] if before else samples[0]).boot_s
+
+
+def _fly(
+    tmp: Path, firmware: Path, vehicle: str, link_file: Path, homes: list[tuple[float, float]],
+    stagger_s: float, alt_m: float, *, provoke: bool = False,
+) -> Any:  # fmt: skip
+    """Generator body of the flight fixtures: yields the Flight, cleans up after."""
+    skip_if_overloaded()
+    t_start = time.monotonic()
+    link = load_link(link_file)
+    home_alt = link.origin.alt_m - alt_m
+    heading = 90.0  # the link's x axis is east
+    aps: list[ArduPilot] = []
+    procs: list[subprocess.Popen[bytes]] = []
+    session = None
+    flight = Flight(link, aps)
+    try:
+        for k, (e, n) in enumerate(homes):
+            lat, lon, _ = pymap3d.enu2geodetic(e, n, 0.0, link.origin.lat_deg,
+                                               link.origin.lon_deg, home_alt)  # fmt: skip
+            ap = ArduPilot(firmware, vehicle, tmp / f"ap{k}", k, (float(lat), float(lon),
+                           home_alt, heading), speedup=SPEEDUP, sysid=k + 1)  # fmt: skip
+            aps.append(ap.start())
+        for ap in aps:
+            ap.connect()
+            if vehicle == "plane":
+                ap.g.set_param("TKOFF_DIST", 3000.0)  # climb out straight along the link
+                ap.g.set_mode(0)  # MANUAL, parked: wait until the firmware lets it arm
+                ap.arm(120)
+                ap.disarm()
+            else:
+                ap.takeoff(alt_m, 120)
+        for ap in aps:
+            ap.set_speedup(FLIGHT_SPEEDUP)
+        zport = free_tcp_port()
+        routes = tmp / "routes.json"
+        routes.write_text(json.dumps({f"v{ap.sysid}": [link.link_id] for ap in aps}))
+        ground_cmd = [*SKYLANE, "ground", "--network", str(link_file), "--routes", str(routes),
+                      "--zenoh-listen", f"tcp/127.0.0.1:{zport}", "--no-view",
+                      "--lambda-trials", "1"]  # fmt: skip
+        procs.append(_popen(ground_cmd, tmp / "ground.log"))
+        wait_for(lambda: "serving" in (tmp / "ground.log").read_text(), 60, "ground serving")
+        session, _subs = _observe(zport, flight)
+        started = 0.0  # boot time of the previous vehicle's takeoff
+        for k, ap in enumerate(aps):
+            if k and stagger_s:  # takeoffs (and so entries) stagger_s apart
+                prev, t_prev = aps[k - 1], started
+                wait_for(lambda p=prev, t=t_prev: p.g.latest().boot_s >= t + stagger_s,
+                         120, "stagger")  # fmt: skip
+            started = wait_for(ap.g.latest, 10, "telemetry").boot_s
+            if vehicle == "plane":
+                ap.takeoff(alt_m, 120)
+            name = f"v{ap.sysid}"
+            flight.logs[name] = tmp / f"onboard-{name}.log"
+            procs.append(_onboard(name, ap, zport, flight.logs[name]))
+        names = flight.names()
+        wait_for(lambda: set(flight.following_wall_s) == set(names), 120, "all FOLLOWING")
+        last = aps[-1]
+        t_last = _boot_at(last.g.series(), flight.following_wall_s[names[-1]])
+        wait_for(lambda: last.g.latest().boot_s >= t_last + SETTLE_S + CHECK_S, 120, "flight")
+        flight.end_wall_s = time.monotonic()
+        flight.end_logs = {name: flight.log(name) for name in names}
+        if provoke:  # the real ArduPlane refuses speeds above AIRSPEED_MAX (FAILED)
+            aps[0].g.set_param("AIRSPEED_MAX", 15.0)
+
+            def reported() -> bool:
+                n = len(refusal_lines(flight.log(names[0])))
+                return n >= 5 and len(command_alerts(flight, names[0])) >= n
+
+            wait_for(reported, 60, "refusals reported")
+            flight.provoked = True
+        flight.wall_s = time.monotonic() - t_start
+        yield flight
+    finally:
+        for p in procs:
+            _kill(p)
+        if session is not None:
+            session.close()
+        for ap in aps:
+            ap.stop()
+
+
+def _enu(samples: list[Sample], link: Link) -> np.ndarray:
+    lat = np.array([s.lat_deg for s in samples])
+    lon = np.array([s.lon_deg for s in samples])
+    alt = np.array([s.alt_m for s in samples])
+    return np.asarray(geodetic_to_link(lat, lon, alt, link)).reshape(-1, 3)
+
+
+def _flown(flight: Flight, ap: ArduPilot) -> list[Sample]:
+    """Samples from the vehicle's entry (FOLLOWING) to the end of the recorded flight."""
+    t0 = flight.following_wall_s[f"v{ap.sysid}"]
+    return [s for s in ap.g.series() if t0 <= s.wall_s <= flight.end_wall_s]
+
+
+def check_speed_and_tube(flight: Flight) -> None:
+    v_hat = flight.link.speed_hat_mps
+    for ap in flight.aps:
+        flown = _flown(flight, ap)
+        assert flown, f"v{ap.sysid}: no samples after entry"
+        q = _enu(flown, flight.link).reshape(-1, 3)
+        assert q.shape[1] == 3
+        inside = np.asarray(inside_tube(q, flight.link))
+        assert inside.all(), f"v{ap.sysid} left the tube at q = {q[~inside][0]}"
+        t_judge = flown[0].boot_s + SETTLE_S
+        speeds = np.array([math.hypot(*s.vel_ned_mps[:2]) for s in flown if s.boot_s >= t_judge])
+        assert speeds.size > 50, f"v{ap.sysid}: too few judged samples"
+        worst = float(np.max(np.abs(speeds - v_hat)))
+        assert worst <= 1.0, f"v{ap.sysid}: ground speed off |v_hat| by {worst:.2f} m/s"
+
+
+def check_separation(flight: Flight) -> float:
+    """Least pairwise distance while at least two vehicles fly (m); asserts >= d_min."""
+    series = {ap.sysid: ap.g.series() for ap in flight.aps}
+    t_lo = max(flight.following_wall_s[f"v{ap.sysid}"] for ap in flight.aps[:2]) - 5.0
+    grid = np.arange(t_lo, flight.end_wall_s, 0.01)
+    pos = {}
+    for sysid, ss in series.items():
+        t = np.array([s.wall_s for s in ss])
+        q = _enu(ss, flight.link)
+        pos[sysid] = np.stack([np.interp(grid, t, q[:, k]) for k in range(3)], axis=1)
+    least = math.inf
+    ids = sorted(pos)
+    for i, a in enumerate(ids):
+        for b in ids[i + 1 :]:
+            least = min(least, float(np.min(np.linalg.norm(pos[a] - pos[b], axis=1))))
+    assert least >= flight.link.d_min_m, f"separation {least:.2f} m < d_min"
+    return least
+
+
+def refusal_lines(log: str) -> list[str]:
+    """The executor's log lines of refused commands (not its alert echo lines)."""
+    return [x for x in log.splitlines() if "refused with MAV_RESULT" in x and "alert" not in x]
+
+
+def command_alerts(flight: Flight, name: str) -> list[dict[str, Any]]:
+    return [a for a in list(flight.alerts) if a.get("vehicle") == name and a["kind"] == "command"]
+
+
+def check_no_failsafe_and_refusals_reported(flight: Flight) -> None:
+    for name in flight.names():
+        log = flight.end_logs[name]
+        assert "FAILSAFE" not in log, log[-2000:]
+        refused = refusal_lines(log)
+        assert not refused, refused  # the adapters clamp into what the firmware accepts
