@@ -157,15 +157,15 @@ def canonical_json(value: Any) -> bytes:
 # ---------------------------------------------------------------------------- decoding
 
 
-class _DuplicateKey(ValueError):
-    pass
+class DuplicateKey(ValueError):
+    """A JSON object names the same key twice (``json.loads`` would keep the last silently)."""
 
 
-def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+def no_duplicate_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for key, value in pairs:
         if key in out:
-            raise _DuplicateKey(key)
+            raise DuplicateKey(key)
         out[key] = value
     return out
 
@@ -197,10 +197,10 @@ def decode_json(data: bytes, source: str = "", limit_bytes: int = MAX_DOCUMENT_B
             [Problem("", f"not UTF-8 text (byte {exc.start} is {data[exc.start]:#04x})")], source
         ) from None
     try:
-        value = json.loads(text, object_pairs_hook=_no_duplicates)
+        value = json.loads(text, object_pairs_hook=no_duplicate_keys)
     except json.JSONDecodeError as exc:
         raise _bad_json(f"{exc.msg} at line {exc.lineno} column {exc.colno}", source) from None
-    except _DuplicateKey as exc:
+    except DuplicateKey as exc:
         raise _bad_json(f"key {exc.args[0]!r} appears twice in one object", source) from None
     except RecursionError:
         raise _bad_json(f"nested too deeply (more than {MAX_DEPTH} levels)", source) from None

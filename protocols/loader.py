@@ -15,6 +15,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from .canonical import DuplicateKey, no_duplicate_keys
 from .errors import Problem, ProtocolRejected
 from .geometry import geometry_problems, junction_problems
 from .link import Faces, Link, Network, Origin, frozen_array
@@ -39,20 +40,6 @@ __all__ = [
     "parse_link",
     "parse_network",
 ]
-
-
-class _DuplicateKey(ValueError):
-    pass
-
-
-def _no_duplicate_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
-    # json.loads keeps the last of two equal keys silently; a protocol must not be ambiguous.
-    out: dict[str, Any] = {}
-    for key, value in pairs:
-        if key in out:
-            raise _DuplicateKey(key)
-        out[key] = value
-    return out
 
 
 def _read_json(path: str | Path, limit_bytes: int) -> Any:
@@ -85,12 +72,12 @@ def _decode_json(data: bytes, source: str) -> Any:
             [Problem("", f"not UTF-8 text (byte {exc.start} is {data[exc.start]:#04x})")], source
         ) from None
     try:
-        return json.loads(text, object_pairs_hook=_no_duplicate_keys)
+        return json.loads(text, object_pairs_hook=no_duplicate_keys)
     except json.JSONDecodeError as exc:
         raise ProtocolRejected(
             [Problem("", f"bad JSON: {exc.msg} at line {exc.lineno} column {exc.colno}")], source
         ) from None
-    except _DuplicateKey as exc:
+    except DuplicateKey as exc:
         raise ProtocolRejected(
             [Problem("", f"bad JSON: key {exc.args[0]!r} appears twice in one object")], source
         ) from None
