@@ -32,7 +32,8 @@ test: lint typecheck pytest
 # The long fuzz runs: 10^4 examples per protocol-document property, 10^5 MAVLink frames.
 fuzz: $(STAMP)
 	SKYLANE_FUZZ=long $(BIN)/python -m pytest -q -p no:cacheprovider \
-		tests/protocols/test_fuzz_protocols.py tests/sitl/test_fuzz.py
+		tests/onboard/test_fuzz_mavlink.py tests/sitl/test_fuzz_server.py \
+		tests/sitl/test_fuzz.py tests/protocols/test_fuzz_protocols.py
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/apf.py
@@ -40,6 +41,7 @@ bench: $(STAMP)
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache
 
-# the real ArduPilot / PX4 SITL flights only (skipped without the firmware folder)
+# the real ArduPilot / PX4 SITL flights only (skipped without the firmware folder; make test
+# runs them too)
 test-real: $(STAMP)
-	SKYLANE_REAL_FLIGHTS=1 $(BIN)/python -m pytest -q -m real_autopilot tests/real
+	$(BIN)/python -m pytest -q -m real_autopilot tests/real --durations=0

@@ -13,11 +13,10 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import replace
 from typing import Any
 
-from protocols import Link, Network, Problem, ProtocolRejected, link_to_document, parse_link
+from protocols import Link, Network, Problem, ProtocolRejected, link_to_document, parse_link, topics
 from protocols.geometry import junction_problems
 from protocols.signing import Signer
 
-from . import keys
 from .network import route_document, route_problems
 
 Publication = tuple[str, bytes]
@@ -100,7 +99,7 @@ class Broadcaster:
 
     def protocol_publication(self, link_id: str) -> Publication:
         """``(key, payload)`` of one link's current protocol."""
-        return keys.protocol_key(self.name, link_id), self._payloads[link_id]
+        return topics.protocol_key(self.name, link_id), self._payloads[link_id]
 
     def protocol_publications(self) -> list[Publication]:
         """Every link's current protocol, in file order."""
@@ -109,7 +108,7 @@ class Broadcaster:
     def route_publication(self, vehicle: str) -> Publication:
         links, version = self._routes[vehicle]
         doc = route_document(self.name, vehicle, links, version)
-        return keys.route_key(self.name, vehicle), json.dumps(doc, separators=(",", ":")).encode()
+        return topics.route_key(self.name, vehicle), json.dumps(doc, separators=(",", ":")).encode()
 
     def route_publications(self) -> list[Publication]:
         return [self.route_publication(v) for v in self._routes]

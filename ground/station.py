@@ -13,13 +13,12 @@ import threading
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
-from protocols import Link, Network, Problem, ProtocolRejected, link_to_document, parse_link
+from protocols import Link, Network, Problem, ProtocolRejected, link_to_document, parse_link, topics
 from protocols.lam import estimate_lambda
 from protocols.safety import safety_constants
 from protocols.signing import Signer
 from protocols.wire import decode
 
-from . import keys
 from .admission import Admission, Decision, parse_request
 from .broadcaster import Broadcaster, Publication
 from .monitor import Monitor, MonitorConfig, Snapshot
@@ -225,7 +224,7 @@ class GroundStation:
         for a in alerts:
             log.warning("alert %s: %s", a.kind, a.reason)
         return [
-            (keys.alert_key(self.name, a.kind, a.vehicle), a.to_json(self.name)) for a in alerts
+            (topics.alert_key(self.name, a.kind, a.vehicle), a.to_json(self.name)) for a in alerts
         ]
 
     def snapshot(self) -> Snapshot:

@@ -20,13 +20,16 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import re
 import threading
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 import zenoh
 
-from . import keys
+from protocols import topics
+
 from .broadcaster import Publication
 from .station import GroundStation
 
@@ -37,10 +40,36 @@ class EndpointError(ValueError):
     """A Zenoh endpoint that cannot be used (malformed, or the address cannot be bound)."""
 
 
-def make_config(listen: Sequence[str] = (), connect: Sequence[str] = ()) -> zenoh.Config:
-    """A peer configuration with multicast scouting off and explicit endpoints."""
-    config = zenoh.Config()
-    config.insert_json5("mode", '"peer"')
+class ZenohConfigError(ValueError):
+    """A ``--zenoh-config`` file that cannot be read or that Zenoh refuses."""
+
+
+def load_config_file(path: str | Path) -> zenoh.Config:
+    """A Zenoh config from a JSON5 (or JSON, YAML) file; one :class:`ZenohConfigError` line
+    naming the file and Zenoh's reason if it cannot be used."""
+    try:
+        return zenoh.Config.from_file(str(path))
+    except zenoh.ZError as exc:
+        raise ZenohConfigError(f"Zenoh config {path}: {_short(exc)}") from None
+
+
+def make_config(
+    listen: Sequence[str] = (),
+    connect: Sequence[str] = (),
+    config_file: str | Path | None = None,
+) -> zenoh.Config:
+    """A peer configuration with multicast scouting off and explicit endpoints.
+
+    With ``config_file`` (``--zenoh-config``, e.g. TLS and access control, see
+    docs/zenoh-security.md) the file is the base: its mode and endpoints stand unless
+    ``listen`` / ``connect`` are given, which replace the file's lists. Multicast scouting
+    is turned off whatever the file says.
+    """
+    if config_file is None:
+        config = zenoh.Config()
+        config.insert_json5("mode", '"peer"')
+    else:
+        config = load_config_file(config_file)
     config.insert_json5("scouting/multicast/enabled", "false")
     for key, endpoints in (("listen/endpoints", listen), ("connect/endpoints", connect)):
         for ep in endpoints:
@@ -58,24 +87,51 @@ def make_config(listen: Sequence[str] = (), connect: Sequence[str] = ()) -> zeno
     return config
 
 
+def file_endpoints(config: zenoh.Config) -> tuple[list[str], list[str]]:
+    """The (listen, connect) endpoints a config holds for its mode (for logs and waits)."""
+    mode = json.loads(config.get_json("mode")) or "peer"
+    out: list[list[str]] = []
+    for key in ("listen/endpoints", "connect/endpoints"):
+        value = json.loads(config.get_json(key))
+        if isinstance(value, dict):  # per-mode lists: {"router": [...], "peer": [...]}
+            value = value.get(mode, [])
+        out.append([str(v) for v in value] if isinstance(value, list) else [])
+    return out[0], out[1]
+
+
 def _short(exc: BaseException) -> str:
-    """Zenoh's message without its Rust source location."""
+    """Zenoh's message on one line, without its Rust source locations."""
     text = str(exc)
-    if 'msg: "' in text:
-        text = text.split('msg: "', 1)[1].split('"', 1)[0]
-    return text.split(" at /")[0].strip()
+    m = re.search(r'msg: "((?:[^"\\]|\\.)*)"', text)
+    if m:
+        where = re.search(r"line: (\d+), column: (\d+)", text)
+        text = m.group(1).replace('\\"', '"')
+        if where:
+            text += f" (line {where.group(1)}, column {where.group(2)})"
+    else:
+        pest = re.search(r"-->\s*(\d+):(\d+)", text)
+        expected = re.search(r"=\s*([^\n]+)", text)
+        if pest and expected:  # a JSON5 syntax error, drawn over several lines
+            text = f"line {pest.group(1)}, column {pest.group(2)}: {expected.group(1)}"
+    text = re.sub(r"\s+at /\S+?\.rs:\d+\.?", "", text)
+    return " ".join(text.split()).rstrip(".")
 
 
-def open_session(listen: Sequence[str] = (), connect: Sequence[str] = ()) -> zenoh.Session:
-    """Open a Zenoh peer session; one :class:`EndpointError` line if an endpoint is bad."""
-    config = make_config(listen, connect)
+def open_session(
+    listen: Sequence[str] = (),
+    connect: Sequence[str] = (),
+    config_file: str | Path | None = None,
+) -> zenoh.Session:
+    """Open a Zenoh peer session; one :class:`EndpointError` line if an endpoint is bad
+    (:class:`ZenohConfigError` if ``config_file`` cannot be used)."""
+    config = make_config(listen, connect, config_file)
     try:
         return zenoh.open(config)
     except zenoh.ZError as exc:
         eps = ", ".join([*listen, *connect])
-        raise EndpointError(
-            f"cannot open Zenoh on {eps or 'the default endpoints'}: {_short(exc)}"
-        ) from None
+        where = f" with config {config_file}" if config_file is not None else ""
+        where += f" on {eps}" if eps else ("" if where else " on the default endpoints")
+        raise EndpointError(f"cannot open Zenoh{where}: {_short(exc)}") from None
 
 
 class GroundNode:
@@ -94,12 +150,12 @@ class GroundNode:
         net = self.station.name
         s = self.session
         self._entities = [
-            s.declare_queryable(keys.protocols_selector(net), self._on_protocol_query),
-            s.declare_queryable(keys.routes_selector(net), self._on_route_query),
-            s.declare_queryable(keys.admissions_selector(net), self._on_admission),
-            s.declare_queryable(keys.swaps_selector(net), self._on_swap),
-            s.declare_queryable(keys.route_commands_selector(net), self._on_route_command),
-            s.declare_subscriber(keys.states_selector(net), self._on_state),
+            s.declare_queryable(topics.protocols_selector(net), self._on_protocol_query),
+            s.declare_queryable(topics.routes_selector(net), self._on_route_query),
+            s.declare_queryable(topics.admissions_selector(net), self._on_admission),
+            s.declare_queryable(topics.swaps_selector(net), self._on_swap),
+            s.declare_queryable(topics.route_commands_selector(net), self._on_route_command),
+            s.declare_subscriber(topics.states_selector(net), self._on_state),
         ]
         self.publish(self.station.protocol_publications())
         self.publish(self.station.route_publications())
@@ -159,38 +215,38 @@ class GroundNode:
     def _on_admission(self, query: zenoh.Query) -> None:
         def handle() -> None:
             key = str(query.key_expr)
-            link_id = keys.last_segment(key, -1)
+            link_id = topics.last_segment(key, -1)
             if "*" in link_id or "$" in link_id:
                 query.reply_err(b'{"granted":false,"reason":"ask for one link"}')
                 return
             payload = query.payload.to_bytes() if query.payload is not None else b""
             reply = self.station.on_admission(link_id, payload)
             query.reply(
-                keys.admission_key(self.station.name, link_id), reply, encoding="application/json"
+                topics.admission_key(self.station.name, link_id), reply, encoding="application/json"
             )
 
         self._guard("an admission request", handle)
 
     def _on_swap(self, query: zenoh.Query) -> None:
         def handle() -> None:
-            link_id = keys.last_segment(str(query.key_expr), -1)
+            link_id = topics.last_segment(str(query.key_expr), -1)
             payload = query.payload.to_bytes() if query.payload is not None else b""
             reply, pubs = self.station.on_swap(link_id, payload)
             self.publish(pubs)
             query.reply(
-                keys.swap_key(self.station.name, link_id), reply, encoding="application/json"
+                topics.swap_key(self.station.name, link_id), reply, encoding="application/json"
             )
 
         self._guard("a swap", handle)
 
     def _on_route_command(self, query: zenoh.Query) -> None:
         def handle() -> None:
-            vehicle = keys.last_segment(str(query.key_expr), -1)
+            vehicle = topics.last_segment(str(query.key_expr), -1)
             payload = query.payload.to_bytes() if query.payload is not None else b""
             reply, pubs = self.station.on_route(vehicle, payload)
             self.publish(pubs)
             query.reply(
-                keys.route_command_key(self.station.name, vehicle),
+                topics.route_command_key(self.station.name, vehicle),
                 reply,
                 encoding="application/json",
             )
@@ -223,7 +279,7 @@ def send_swap(
     session: zenoh.Session, net: str, link_id: str, document: bytes, timeout_s: float = 5.0
 ) -> dict[str, Any] | None:
     """Ask the running ground to swap ``link_id``; its reply, or None if none answered."""
-    replies = query_json(session, keys.swap_key(net, link_id), document, timeout_s)
+    replies = query_json(session, topics.swap_key(net, link_id), document, timeout_s)
     return replies[0][1] if replies else None
 
 
@@ -232,5 +288,5 @@ def send_route(
 ) -> dict[str, Any] | None:
     """Ask the running ground to assign a route; its reply, or None if none answered."""
     payload = json.dumps({"links": list(links)}).encode()
-    replies = query_json(session, keys.route_command_key(net, vehicle), payload, timeout_s)
+    replies = query_json(session, topics.route_command_key(net, vehicle), payload, timeout_s)
     return replies[0][1] if replies else None

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import pymap3d
 
@@ -68,6 +68,27 @@ STREAMS = (
     (30, 10.0),  # ATTITUDE
     (74, 10.0),  # VFR_HUD
     (1, 1.0),  # SYS_STATUS
+)
+
+#: what PX4's onboard-mode link streams by default that the executor does not read: ~1600
+#: messages/s of wall time at PX4_SIM_SPEED_FACTOR 5 (HIGHRES_IMU and ATTITUDE_QUATERNION
+#: 50 Hz each, LOCAL_POSITION_NED, ODOMETRY 30 Hz, ...; measured on v1.16), which three
+#: Python executors on a loaded 2-core host could not parse: their sockets overflowed and
+#: dropped HEARTBEATs (a false "HEARTBEAT lost" failsafe) and command ACKs
+PX4_UNUSED_STREAMS = (
+    105,  # HIGHRES_IMU
+    31,  # ATTITUDE_QUATERNION
+    32,  # LOCAL_POSITION_NED
+    331,  # ODOMETRY
+    141,  # ALTITUDE
+    132,  # DISTANCE_SENSOR
+    83,  # ATTITUDE_TARGET
+    85,  # POSITION_TARGET_LOCAL_NED
+    36,  # SERVO_OUTPUT_RAW
+    24,  # GPS_RAW_INT
+    230,  # ESTIMATOR_STATUS
+    245,  # EXTENDED_SYS_STATE
+    29,  # SCALED_PRESSURE
 )
 
 #: parameters holding the airspeed envelope, in order of preference (min, max)
@@ -136,10 +157,13 @@ AutopilotCommand = (
 
 @dataclass(frozen=True)
 class AdapterMemo:
-    """What the adapter remembers between setpoints (PX4 FW: the last trim airspeed sent)."""
+    """What the adapter remembers between setpoints (PX4 FW: the last trim airspeed sent;
+    fixed-wings: the low-passed airspeed - ground speed, i.e. the head wind)."""
 
     trim_mps: float | None = None
     trim_t_s: float = -math.inf
+    wind_mps: float | None = None
+    wind_t_s: float = -math.inf
 
 
 @dataclass(frozen=True)
@@ -165,6 +189,12 @@ class Adapter:
         The real PX4 v1.16 (SIH quad) settles at ~75 % of a velocity command within 3 s and
         creeps up over ~10 s on its integrator (drag against a P loop); a feed-forward of
         0.8 /s x the command cancels the drag: 97 % within 1.5 s (docs/real-autopilots.md).
+    wind_tau_s : float
+        Fixed-wing: time constant (s) of the low-pass on airspeed - ground speed that turns
+        the ground-speed target into an airspeed. Unfiltered, the instantaneous difference
+        (+-1 m/s as the aircraft pitches) went straight into ArduPlane's TECS speed demand
+        at every command, and the real ArduPlane porpoised (+-3 m/s vertical, ground speed
+        +-2 m/s about v_hat; measured); wind changes far slower.
     """
 
     kind: AutopilotKind
@@ -175,6 +205,7 @@ class Adapter:
     trim_step_mps: float = 0.25
     trim_interval_s: float = 1.0
     px4_mc_drag_ff_per_s: float = 0.8
+    wind_tau_s: float = 5.0
 
     @property
     def setpoint_period_s(self) -> float:
@@ -192,10 +223,30 @@ class Adapter:
         flag = float(MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
         return CommandLong(MAV_CMD_DO_SET_MODE, (flag, float(main), float(sub), 0.0, 0.0, 0.0, 0.0))
 
-    def airspeed_target(self, guidance: Guidance, telemetry: OwnTelemetry | None) -> float:
-        """Ground-speed target to airspeed (adds the measured airspeed - groundspeed), clamped."""
+    def wind(
+        self, guidance: Guidance, telemetry: OwnTelemetry | None, memo: AdapterMemo
+    ) -> AdapterMemo:
+        """``memo`` with the head wind (airspeed - ground speed, m/s) low-passed over
+        ``wind_tau_s`` up to ``guidance.t_s`` (restarted after a gap of more than tau)."""
+        if telemetry is None or telemetry.airspeed_mps is None:
+            return memo
+        n, e, _ = telemetry.vel_ned_mps
+        raw = telemetry.airspeed_mps - math.hypot(n, e)
+        dt = guidance.t_s - memo.wind_t_s
+        if memo.wind_mps is None or not 0.0 <= dt <= self.wind_tau_s:
+            return replace(memo, wind_mps=raw, wind_t_s=guidance.t_s)
+        wind = memo.wind_mps + (raw - memo.wind_mps) * dt / (self.wind_tau_s + dt)
+        return replace(memo, wind_mps=wind, wind_t_s=guidance.t_s)
+
+    def airspeed_target(
+        self, guidance: Guidance, telemetry: OwnTelemetry | None, memo: AdapterMemo | None = None
+    ) -> float:
+        """Ground-speed target to airspeed, clamped into the envelope: adds the head wind of
+        ``memo`` (:meth:`wind`), or without one the instantaneous airspeed - groundspeed."""
         speed = guidance.speed_mps
-        if telemetry is not None and telemetry.airspeed_mps is not None:
+        if memo is not None and memo.wind_mps is not None:
+            speed += memo.wind_mps
+        elif telemetry is not None and telemetry.airspeed_mps is not None:
             n, e, _ = telemetry.vel_ned_mps
             speed += telemetry.airspeed_mps - math.hypot(n, e)
         if self.envelope is not None:
@@ -205,9 +256,16 @@ class Adapter:
     def setpoints(
         self, guidance: Guidance, telemetry: OwnTelemetry | None, memo: AdapterMemo
     ) -> tuple[tuple[AutopilotCommand, ...], AdapterMemo]:
-        """The commands for one step of guidance, and the updated memo."""
+        """The commands for one step of guidance, and the updated memo.
+
+        Guidance holding a NaN or an infinity gives no command at all (the autopilot's own
+        setpoint timeout then holds the vehicle): the decoders already refuse such inputs,
+        this is the last line before the wire."""
+        if not _finite_guidance(guidance):
+            return (), memo
         if self.kind is AutopilotKind.ARDUPLANE:
-            return self._arduplane(guidance, telemetry), memo
+            memo = self.wind(guidance, telemetry, memo)
+            return self._arduplane(guidance, telemetry, memo), memo
         if self.kind is AutopilotKind.ARDUCOPTER:
             target = PositionTargetLocalNed(
                 TYPE_MASK_VEL_ACCEL, guidance.vel_ned_mps, guidance.accel_ned_mps2
@@ -218,7 +276,7 @@ class Adapter:
         return self._px4_fixed_wing(guidance, telemetry, memo)
 
     def _arduplane(
-        self, g: Guidance, telemetry: OwnTelemetry | None
+        self, g: Guidance, telemetry: OwnTelemetry | None, memo: AdapterMemo
     ) -> tuple[AutopilotCommand, ...]:
         heading = g.course_deg % 360.0
         if heading >= 360.0:  # -1e-17 % 360 == 360.0
@@ -228,13 +286,15 @@ class Adapter:
             CommandInt(
                 MAV_CMD_GUIDED_CHANGE_SPEED,
                 param1=SPEED_TYPE_AIRSPEED,
-                param2=self.airspeed_target(g, telemetry),
+                param2=self.airspeed_target(g, telemetry, memo),
             ),
-            CommandInt(
-                MAV_CMD_GUIDED_CHANGE_ALTITUDE,
-                param3=max(abs(g.climb_mps), 0.1),
-                z=g.alt_m,
-            ),
+            # param3 0: the fastest rate. ArduPlane clamps its altitude demand, every loop, to
+            # within param3 x dt of the CURRENT altitude (ModeGuided::update_target_altitude),
+            # so a rate at the guidance's small climb rate left TECS no altitude to hold: the
+            # real ArduPlane porpoised +-3 m/s vertically and its ground speed swung +-2 m/s
+            # (measured). The guidance already limits the altitude 1 s ahead to the climb and
+            # sink limits, and TECS to TECS_CLMB_MAX / TECS_SINK_MAX.
+            CommandInt(MAV_CMD_GUIDED_CHANGE_ALTITUDE, param3=0.0, z=g.alt_m),
             CommandInt(
                 MAV_CMD_GUIDED_CHANGE_HEADING,
                 param1=HEADING_TYPE_COURSE_OVER_GROUND,
@@ -267,13 +327,22 @@ class Adapter:
             vel_ned_mps=g.vel_ned_mps,
         )
         commands: list[AutopilotCommand] = [carrot]
-        trim = self.airspeed_target(g, telemetry)
+        memo = self.wind(g, telemetry, memo)
+        trim = self.airspeed_target(g, telemetry, memo)
         due = g.t_s - memo.trim_t_s >= self.trim_interval_s
         changed = memo.trim_mps is None or abs(trim - memo.trim_mps) >= self.trim_step_mps
         if due and changed:
             commands.append(ParamSet("FW_AIRSPD_TRIM", trim))
-            memo = AdapterMemo(trim, g.t_s)
+            memo = replace(memo, trim_mps=trim, trim_t_s=g.t_s)
         return tuple(commands), memo
+
+
+def _finite_guidance(g: Guidance) -> bool:
+    return all(
+        math.isfinite(v)
+        for v in (*g.accel_ned_mps2, *g.vel_ned_mps, g.speed_mps, g.course_deg, g.turn_rate_rps,
+                  g.climb_mps, g.alt_m, g.lat_deg, g.lon_deg, g.lead_s)
+    )  # fmt: skip
 
 
 def envelope_from_params(kind: AutopilotKind, params: Mapping[str, float]) -> SpeedEnvelope | None:
@@ -282,14 +351,23 @@ def envelope_from_params(kind: AutopilotKind, params: Mapping[str, float]) -> Sp
     for lo_name, hi_name in ENVELOPE_PARAMS[kind]:
         if lo_name in params and hi_name in params:
             lo, hi = float(params[lo_name]), float(params[hi_name])
-            if 0.0 < lo <= hi:
+            if 0.0 < lo <= hi < math.inf:
                 return SpeedEnvelope(lo, hi)
     return None
 
 
-def stream_requests() -> tuple[CommandLong, ...]:
-    """SET_MESSAGE_INTERVAL commands for the telemetry the executor needs."""
-    return tuple(
+def stream_requests(kind: AutopilotKind | None = None) -> tuple[CommandLong, ...]:
+    """SET_MESSAGE_INTERVAL commands for the telemetry the executor needs; on PX4 also the
+    ones that turn off (interval -1) what its onboard link streams that the executor never
+    reads (:data:`PX4_UNUSED_STREAMS`)."""
+    wanted = tuple(
         CommandLong(MAV_CMD_SET_MESSAGE_INTERVAL, (float(msg), 1e6 / hz, 0, 0, 0, 0, 0))
         for msg, hz in STREAMS
     )
+    if kind not in (AutopilotKind.PX4_MC, AutopilotKind.PX4_FW):
+        return wanted
+    off = tuple(
+        CommandLong(MAV_CMD_SET_MESSAGE_INTERVAL, (float(msg), -1.0, 0, 0, 0, 0, 0))
+        for msg in PX4_UNUSED_STREAMS
+    )
+    return wanted + off

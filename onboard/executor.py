@@ -29,7 +29,9 @@ from onboard import neighbours as nb
 from onboard.guidance import (
     GuidanceConfig,
     entering_acceleration,
+    hold_guidance,
     own_in_link,
+    predict_own,
     protocol_acceleration,
     speed_window,
     to_guidance,
@@ -77,6 +79,14 @@ class ExecutorConfig:
     exit_action: ModeRequest = ModeRequest.LOITER
     neighbour_max_age_s: float = 2.0
     neighbour_merge_m: float = 1.0
+    #: own telemetry older than this (3 periods of the 20 Hz stream: two samples lost in a
+    #: row) is late: the executor holds its last setpoints (constant velocity, see
+    #: guidance.hold_guidance) until fresh telemetry or the stale-telemetry failsafe
+    hold_after_s: float = 0.15
+    #: WAITING does not start commanding while the last gap between own positions is longer
+    #: than this (half the stale-telemetry limit): a stream still at the autopilot's default
+    #: ~1 Hz (its rate request lost on a bad link) would trip that failsafe at once
+    stream_gap_max_s: float = 0.25
     require_grant: bool = False  # wait in WAITING for an admission grant of the first link
     admission_retry_s: float = 5.0
     prestream_s: float = 1.0  # PX4: stream setpoints this long before asking for OFFBOARD
@@ -104,13 +114,20 @@ class ExecutorState:
     stream_since_s: float | None = None
     granted: frozenset[str] = frozenset()
     admission_asked_s: float | None = None
-    refusals: int = 0
+    refusals: int = 0  # the most consecutive refusals of any one command
+    # consecutive refusals per MAV_CMD: an ACCEPTED ack resets only its own command's count,
+    # so one command refused forever (ArduPlane's GUIDED_CHANGE_SPEED above AIRSPEED_MAX,
+    # while _ALTITUDE and _HEADING of the same step are accepted) still fails safe
+    refusals_by_command: Mapping[int, int] = field(default_factory=lambda: MappingProxyType({}))
     last_refusal: str = ""
     failsafe_kind: str = ""
     failsafe_reason: str = ""
     phase_since_s: float = 0.0
     speed_ref_mps: float | None = None  # fixed-wing speed reference (see guidance.to_guidance)
     guidance_s: float | None = None  # time of the last guidance
+    last_guidance: Guidance | None = None  # held while own telemetry is late
+    held_steps: int = 0  # steps that held the last setpoints (telemetry late), in total
+    telemetry_gap_s: float | None = None  # between the last two own positions received
 
 
 def initial_state(config: ExecutorConfig) -> ExecutorState:
@@ -164,25 +181,38 @@ def _absorb(
             log.append(LogLine(now_s, "info", f"route {','.join(route)}"))
         else:
             log.append(LogLine(now_s, "warning", "route change ignored while flying a route"))
-    refusals, last_refusal = state.refusals, state.last_refusal
+    last_refusal = state.last_refusal
+    counts: Mapping[int, int] = state.refusals_by_command
+    if inputs.acks:
+        tally = dict(counts)
+        for ack in inputs.acks:
+            if ack.accepted:
+                tally.pop(ack.command, None)
+            else:
+                tally[ack.command] = tally.get(ack.command, 0) + 1
+        counts = MappingProxyType(tally)
     for ack in inputs.acks:
         if ack.accepted:
-            refusals = 0
             continue
-        refusals += 1
         last_refusal = f"command {ack.command} refused with MAV_RESULT {ack.result}"
         log.append(LogLine(ack.t_s, "warning", last_refusal))
         alerts.append(Alert(ack.t_s, "command", last_refusal))
+    gap = state.telemetry_gap_s
+    tel, old = inputs.telemetry, state.telemetry
+    if tel is not None and old is not None and tel.t_s > old.t_s:
+        gap = tel.t_s - old.t_s
     new = _evolve(
         state,
         cache=cache,
         neighbours=table,
         source_seen_s=MappingProxyType(seen),
+        telemetry_gap_s=gap,
         telemetry=inputs.telemetry if inputs.telemetry is not None else state.telemetry,
         status=inputs.status if inputs.status is not None else state.status,
         route=route,
         granted=state.granted | inputs.granted_links,
-        refusals=refusals,
+        refusals=max(counts.values(), default=0),
+        refusals_by_command=counts,
         last_refusal=last_refusal,
     )
     return new, log, alerts
@@ -268,6 +298,8 @@ def _waiting(
     telemetry = state.telemetry
     if telemetry is None or now_s - telemetry.t_s > config.failsafe.telemetry_timeout_s:
         return stay()
+    if state.telemetry_gap_s is not None and state.telemetry_gap_s > config.stream_gap_max_s:
+        return stay()  # the position stream is too slow to fly on (yet)
     if state.status is None or not state.status.armed or not state.route:
         return stay()
     first = state.route[0]
@@ -294,7 +326,8 @@ def _waiting(
         new = replace(state, admission_asked_s=now_s)
         return new, Outputs(alerts=tuple(alerts), log=tuple(log), admission_request=request)
     log.append(LogLine(now_s, "info", f"ENTERING {first} v{link.version}"))
-    new = _go(state, Phase.ENTERING, now_s, link_id=first, route_index=0, engaged=False, refusals=0)
+    new = _go(state, Phase.ENTERING, now_s, link_id=first, route_index=0, engaged=False,
+              refusals=0, refusals_by_command=MappingProxyType({}))  # fmt: skip
     return _commanding(
         new, now_s, config, requested_mode(config.autopilot, ModeRequest.ENGAGE), log, alerts
     )
@@ -386,27 +419,17 @@ def _commanding(
         return _fail(
             state, fs.Trigger("envelope", window, config.failsafe.action), now_s, log, alerts
         )
-    if state.phase is Phase.ENTERING:
-        u = entering_acceleration(q, p, link, config.guidance)
+    age_s = now_s - telemetry.t_s
+    last = state.last_guidance
+    if age_s > config.hold_after_s and last is not None and last.link_id == link.link_id:
+        # late own telemetry (lost or delayed samples): constant velocity, no new law
+        guidance = hold_guidance(last, now_s)
+        state = _evolve(state, held_steps=state.held_steps + 1)
     else:
-        q_nb = nb.positions_in_link(
-            state.neighbours, q, link, now_s, merge_m=config.neighbour_merge_m
-        )
-        u = protocol_acceleration(q, p, q_nb, link)
-    fresh = state.guidance_s is not None and 0.0 < now_s - state.guidance_s <= 1.0
-    guidance = to_guidance(
-        u,
-        telemetry,
-        p,
-        link,
-        window,
-        config.guidance,
-        now_s,
-        rot,
-        speed_ref_mps=state.speed_ref_mps if fresh else None,
-        dt_s=now_s - state.guidance_s if fresh and state.guidance_s is not None else 0.0,
+        guidance = _law(state, telemetry, q, p, rot, link, window, age_s, now_s, config)
+    state = _evolve(
+        state, speed_ref_mps=guidance.speed_mps, guidance_s=now_s, last_guidance=guidance
     )
-    state = _evolve(state, speed_ref_mps=guidance.speed_mps, guidance_s=now_s)
     state, mode_request, send = _engagement(state, now_s, config, engage_mode, log)
     q_t = (float(q[0]), float(q[1]), float(q[2]))
     p_t = (float(p[0]), float(p[1]), float(p[2]))
@@ -419,6 +442,43 @@ def _commanding(
         p_link_mps=p_t,
     )
     return state, out
+
+
+def _law(
+    state: ExecutorState,
+    telemetry: OwnTelemetry,
+    q: np.ndarray,
+    p: np.ndarray,
+    rot: np.ndarray,
+    link: Link,
+    window: tuple[float, float],
+    age_s: float,
+    now_s: float,
+    config: ExecutorConfig,
+) -> Guidance:
+    """The entering law or the link's protocol, on own state predicted to ``now_s`` (where
+    the neighbours are predicted too), as setpoints."""
+    q_now = predict_own(q, p, age_s, config.failsafe.telemetry_timeout_s)
+    if state.phase is Phase.ENTERING:
+        u = entering_acceleration(q_now, p, link, config.guidance)
+    else:
+        q_nb = nb.positions_in_link(
+            state.neighbours, q_now, link, now_s, merge_m=config.neighbour_merge_m
+        )
+        u = protocol_acceleration(q_now, p, q_nb, link)
+    fresh = state.guidance_s is not None and 0.0 < now_s - state.guidance_s <= 1.0
+    return to_guidance(
+        u,
+        telemetry,
+        p,
+        link,
+        window,
+        config.guidance,
+        now_s,
+        rot,
+        speed_ref_mps=state.speed_ref_mps if fresh else None,
+        dt_s=now_s - state.guidance_s if fresh and state.guidance_s is not None else 0.0,
+    )
 
 
 def _engagement(

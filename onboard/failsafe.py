@@ -21,7 +21,14 @@ class FailsafeConfig:
     """Thresholds and the hand-back action. Times in seconds."""
 
     telemetry_timeout_s: float = 0.5
-    heartbeat_timeout_s: float = 3.0
+    #: HEARTBEAT (1 Hz) silent this long while position telemetry is fresh. Liveness of the
+    #: link is the 0.5 s position timeout's job; a missing HEARTBEAT only means the mode is
+    #: not known afresh. On a link that loses a fraction p of its frames, k consecutive
+    #: heartbeats go missing at a rate of about p^k per second: for p = 0.2, 3 s gave a
+    #: false failsafe every ~2 flight minutes (0.008/s), 10 s gives one per ~300 flight
+    #: hours (1e-7/s). 10 s is also PX4's datalink-loss default (COM_DL_LOSS_T); mavlink.io
+    #: suggests 4-5 missed heartbeats for RF links, which still fails ~1/hour at p = 0.2.
+    heartbeat_timeout_s: float = 10.0
     required_sources: tuple[str, ...] = ()
     source_timeout_s: float = 3.0
     action: ModeRequest = ModeRequest.LOITER

@@ -8,7 +8,7 @@ the fixed-wing feedback linearisation (:mod:`protocols.kinematics`), back to NED
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -187,6 +187,29 @@ def entering_acceleration(
     p_des = link.v_hat_mps + correction
     result: FloatArray = cfg.enter_gain_per_s * (p_des - p_mps)
     return result
+
+
+def predict_own(q_m: FloatArray, p_mps: FloatArray, age_s: float, horizon_s: float) -> FloatArray:
+    """Own position ``age_s`` after the telemetry was taken, at constant velocity (m, (3,)).
+
+    The neighbours are predicted to the step's time (:func:`onboard.neighbours.positions_in_link`);
+    own position must be taken at the same time, or a late or lost telemetry sample shifts
+    every distance the law sees by |p| x age (5 m at 10 m/s after 0.5 s). ``horizon_s``
+    bounds the extrapolation (the telemetry failsafe's limit)."""
+    dt = min(max(age_s, 0.0), horizon_s)
+    predicted: FloatArray = q_m + p_mps * dt
+    return predicted
+
+
+def hold_guidance(last: Guidance, now_s: float) -> Guidance:
+    """The last setpoints again, without acceleration: hold speed, course and climb.
+
+    What the executor flies while its own telemetry is late but not yet stale enough for the
+    failsafe: a law evaluated on a position it can only extrapolate would integrate its
+    speed reference on guesses. Holding a constant velocity is also what every neighbour
+    predicts for this vehicle from its last published state, so their predictions stay right.
+    """
+    return replace(last, t_s=now_s, accel_ned_mps2=(0.0, 0.0, 0.0))
 
 
 def to_guidance(

@@ -31,14 +31,18 @@ from onboard.adapters import (
     PositionTargetGlobalInt,
     PositionTargetLocalNed,
 )
+from onboard.clock import AutopilotClock
 from onboard.modes import detect, mode_name
 from onboard.types import (
+    AIRSPEED_RANGE_MPS,
     AutopilotKind,
     AutopilotStatus,
     CommandAck,
+    ImpossibleValue,
     NeighbourObservation,
     OwnTelemetry,
 )
+from protocols.mavlink_signing import MavlinkSigner, Verdict, key_fingerprint, timestamp_of_unix
 
 log = logging.getLogger("skylane.onboard.mavlink")
 
@@ -47,6 +51,10 @@ MAV_FRAME_BODY_FRD = 12
 MAV_FRAME_LOCAL_NED = 1
 ADSB_MAX_TSLC_S = 2
 _NOT_AUTOPILOT_TYPES = {mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER}
+#: autopilot messages carrying its time_boot_ms (drive the --clock autopilot estimator)
+_TIMED = frozenset({"GLOBAL_POSITION_INT", "ATTITUDE", "SYSTEM_TIME"})
+#: a position this much older than the one held is a reboot of the autopilot, not reordering
+REBOOT_MS = 5000
 
 
 class EndpointError(OSError):
@@ -106,6 +114,7 @@ class TelemetryStore:
     airspeed_mps: float | None = None
     position_perf_s: float = 0.0  # perf_counter at the last GLOBAL_POSITION_INT (latency)
     position_count: int = 0
+    stale_positions: int = 0  # GLOBAL_POSITION_INT older than the one held (dropped)
     bad_frames: int = 0
 
     def drain(self) -> tuple[list[NeighbourObservation], list[CommandAck]]:
@@ -124,11 +133,18 @@ class TelemetryDecoder:
         *,
         kind_override: AutopilotKind | None = None,
         on_position: Callable[[], None] | None = None,
+        autopilot_clock: AutopilotClock | None = None,
+        wall: Callable[[], float] = time.monotonic,
     ) -> None:
         self.store = store
         self.clock = clock
+        # --clock autopilot: messages that carry time_boot_ms drive it, and own telemetry is
+        # stamped with the autopilot's time of the sample (onboard/clock.py)
+        self.autopilot_clock = autopilot_clock
+        self.wall = wall
         self.kind_override = kind_override
         self.on_position = on_position
+        self._position_boot_ms: int | None = None  # time_boot_ms of the position we hold
 
     def handle(self, msg: Any) -> None:
         try:
@@ -164,10 +180,22 @@ class TelemetryDecoder:
             return
         if not self._from_autopilot(msg):
             return
+        sample_s = now
+        if self.autopilot_clock is not None and name in _TIMED:
+            sample_s = self.autopilot_clock.observe(msg.time_boot_ms / 1000.0, self.wall())
         if name == "GLOBAL_POSITION_INT":
+            # a duplicated or overtaken sample (a lossy radio, reordering) is older than the
+            # one we hold: keep the newer. A boot time far back is a reboot, taken as new;
+            # an autopilot that leaves time_boot_ms 0 is not ordered at all.
+            boot_ms = int(msg.time_boot_ms)
+            last_ms = self._position_boot_ms
+            if boot_ms > 0 and last_ms is not None and last_ms - REBOOT_MS < boot_ms <= last_ms:
+                s.stale_positions += 1
+                return
+            self._position_boot_ms = boot_ms
             hdg = None if msg.hdg == 65535 else msg.hdg / 100.0
             s.telemetry = OwnTelemetry(
-                t_s=now,
+                t_s=sample_s,
                 lat_deg=msg.lat * 1e-7,
                 lon_deg=msg.lon * 1e-7,
                 alt_m=msg.alt * 1e-3,
@@ -180,9 +208,16 @@ class TelemetryDecoder:
             if self.on_position is not None:
                 self.on_position()
         elif name == "VFR_HUD":
-            s.airspeed_mps = float(msg.airspeed) if math.isfinite(msg.airspeed) else None
+            airspeed = float(msg.airspeed)  # NaN, negative or supersonic: unknown, counted
+            lo, hi = AIRSPEED_RANGE_MPS
+            s.airspeed_mps = airspeed if lo <= airspeed <= hi else None
+            if s.airspeed_mps is None:
+                raise ImpossibleValue(f"VFR_HUD airspeed {airspeed} m/s")
         elif name == "ATTITUDE":
-            s.attitude_rad = (float(msg.roll), float(msg.pitch), float(msg.yaw))
+            attitude = (float(msg.roll), float(msg.pitch), float(msg.yaw))
+            if not all(math.isfinite(v) for v in attitude):  # would rotate obstacles to NaN
+                raise ImpossibleValue(f"ATTITUDE {attitude}")
+            s.attitude_rad = attitude
         elif name == "COMMAND_ACK":
             s.acks.append(CommandAck(now, int(msg.command), int(msg.result)))
         elif name == "PARAM_VALUE":
@@ -278,12 +313,18 @@ class MavlinkLink:
         clock: Callable[[], float] = time.time,
         kind_override: AutopilotKind | None = None,
         source_system: int | None = None,
+        autopilot_clock: AutopilotClock | None = None,
+        mavlink_key: bytes | None = None,
     ) -> None:
         self.endpoint = endpoint
         self.store = TelemetryStore()
         self.position_event = asyncio.Event()
         self.decoder = TelemetryDecoder(
-            self.store, clock, kind_override=kind_override, on_position=self.position_event.set
+            self.store,
+            clock,
+            kind_override=kind_override,
+            on_position=self.position_event.set,
+            autopilot_clock=autopilot_clock,
         )
         self.mav = mavlink.MAVLink(self, srcSystem=source_system or 1, srcComponent=COMP_ID_ONBOARD)
         self.mav.robust_parsing = True
@@ -292,6 +333,22 @@ class MavlinkLink:
         self._transport: asyncio.DatagramTransport | None = None
         self._fd: int | None = None
         self.sent = 0
+        # MAVLink 2 signing (--mavlink-key): pymavlink signs what we send; our guard
+        # (protocols.mavlink_signing) judges what arrives, so pymavlink lets everything through
+        self.guard: MavlinkSigner | None = None
+        self.rejected_heartbeats: dict[Verdict, int] = {}
+        self.rejected_heartbeat_src: tuple[int, int] | None = None
+        self.setup_signing_sent = False
+        if mavlink_key is not None:
+            now_ts = timestamp_of_unix(time.time())
+            self.guard = MavlinkSigner(mavlink_key, 0, now_ts)
+            signing = self.mav.signing
+            signing.secret_key = mavlink_key
+            signing.sign_outgoing = True
+            signing.link_id = 0
+            signing.timestamp = now_ts
+            signing.allow_unsigned_callback = lambda _mav, _msgid: True
+            log.info("MAVLink signing on (key %s)", key_fingerprint(mavlink_key))
 
     # pymavlink writes packed frames here (MAVLink(file=self)); seq numbers handled by it
     def write(self, buf: bytes) -> None:
@@ -324,9 +381,49 @@ class MavlinkLink:
             log.debug("unparseable bytes: %s", exc)
             return
         for msg in msgs:
+            if self.guard is not None and not self._signed_ok(msg):
+                continue
             self.decoder.handle(msg)
+        if self.guard is not None:
+            self._sync_signing_clock()
         if not self._fixed_sysid and self.store.target is not None:
             self.mav.srcSystem = self.store.target[0]
+
+    def _signed_ok(self, msg: Any) -> bool:
+        """The signature check of one decoded frame (BAD_DATA passes: the decoder counts it)."""
+        assert self.guard is not None
+        if msg.get_type() == "BAD_DATA":
+            return True
+        verdict = self.guard.check(bytes(msg.get_msgbuf()), timestamp_of_unix(time.time()))
+        if verdict.accepted:
+            return True
+        if (
+            msg.get_type() == "HEARTBEAT"
+            and msg.type not in _NOT_AUTOPILOT_TYPES
+            and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID
+        ):
+            self.rejected_heartbeats[verdict] = self.rejected_heartbeats.get(verdict, 0) + 1
+            self.rejected_heartbeat_src = (msg.get_srcSystem(), msg.get_srcComponent())
+        if self.guard.rejected_total in (1, 10, 100) or self.guard.rejected_total % 1000 == 0:
+            # before the autopilot is met, the connection error says it in one line
+            level = logging.WARNING if self.store.status is not None else logging.INFO
+            log.log(
+                level,
+                "dropped %d MAVLink frame(s) failing the --mavlink-key check (%s)",
+                self.guard.rejected_total,
+                ", ".join(f"{v.value} {n}" for v, n in self.guard.rejected.items()),
+            )
+        return False
+
+    def _sync_signing_clock(self) -> None:
+        # outgoing timestamps: at least the wall clock and the newest accepted incoming one
+        # (an autopilot whose clock runs ahead, e.g. a SITL with a speed-up, must not see
+        # our frames as replays or as a stream older than its one-minute window)
+        assert self.guard is not None
+        signing = self.mav.signing
+        signing.timestamp = max(
+            signing.timestamp, self.guard.timestamp, timestamp_of_unix(time.time())
+        )
 
     async def __aenter__(self) -> MavlinkLink:
         loop = asyncio.get_running_loop()
@@ -376,6 +473,8 @@ class MavlinkLink:
     # ------------------------------------------------------------------ sending
 
     def send_heartbeat(self) -> None:
+        if self.guard is not None:
+            self._sync_signing_clock()
         self.mav.send(
             self.mav.heartbeat_encode(
                 mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
@@ -422,13 +521,63 @@ class MavlinkLink:
         deadline = time.monotonic() + timeout_s
         while self.store.status is None:
             if time.monotonic() > deadline:
-                raise EndpointError(
-                    f"no autopilot HEARTBEAT on --mavlink {self.endpoint} within {timeout_s:g} s "
-                    "(is the autopilot running and sending to this endpoint?)"
-                )
+                raise EndpointError(self._no_heartbeat(timeout_s))
             self.send_heartbeat()
             await asyncio.sleep(0.1)
         return self.store.status
+
+    def _no_heartbeat(self, timeout_s: float) -> str:
+        within = f"on --mavlink {self.endpoint} within {timeout_s:g} s"
+        if not self.rejected_heartbeats:
+            return (
+                f"no autopilot HEARTBEAT {within} (is the autopilot running and sending to this "
+                "endpoint?)"
+            )
+        src = self.rejected_heartbeat_src or (0, 0)
+        counts = ", ".join(f"{v.value} {n}" for v, n in self.rejected_heartbeats.items())
+        if Verdict.UNSIGNED in self.rejected_heartbeats:
+            why = (
+                "are unsigned: the autopilot has no signing key (give it this one with "
+                "--setup-signing or MAVProxy's 'signing setup', or run without --mavlink-key)"
+            )
+            if self.setup_signing_sent:
+                why += "; --setup-signing was sent (ArduPilot refuses it while armed)"
+        elif Verdict.BAD_SIGNATURE in self.rejected_heartbeats:
+            why = "are signed with another key than --mavlink-key"
+        else:
+            why = (
+                "are signed with this key but their timestamps are replays or more than 1 minute "
+                "behind this computer's clock (the autopilot's signing clock is behind)"
+            )
+        return (
+            f"HEARTBEATs from sysid {src[0]} compid {src[1]} {why}: no correctly signed "
+            f"HEARTBEAT {within} ({counts})"
+        )
+
+    async def setup_signing(self, timeout_s: float) -> None:
+        """Send SETUP_SIGNING with our key to the autopilot once its HEARTBEAT is heard.
+
+        Any HEARTBEAT counts (signed or not): this is how an unsigned autopilot gets the key.
+        The message is signed itself, so an autopilot that already has another key ignores it
+        (ArduPilot except on its USB channel 0). Sent three times (UDP may drop one).
+        """
+        assert self.guard is not None, "setup_signing needs a key"
+        deadline = time.monotonic() + timeout_s
+        while self.store.target is None and self.rejected_heartbeat_src is None:
+            if time.monotonic() > deadline:
+                raise EndpointError(self._no_heartbeat(timeout_s))
+            self.send_heartbeat()
+            await asyncio.sleep(0.1)
+        ts, tc = self.store.target or self.rejected_heartbeat_src or (1, 1)
+        if not self._fixed_sysid:
+            self.mav.srcSystem = ts
+        for _ in range(3):
+            self._sync_signing_clock()
+            initial = self.mav.signing.timestamp
+            self.mav.send(self.mav.setup_signing_encode(ts, tc, self.guard.key, initial))
+            await asyncio.sleep(0.05)
+        self.setup_signing_sent = True
+        log.info("SETUP_SIGNING sent to sysid %d compid %d", ts, tc)
 
 
 _T0 = time.monotonic()

@@ -8,6 +8,7 @@ merged, keeping the freshest.
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
@@ -122,3 +123,44 @@ def positions_in_link(
 def sources_seen(table: NeighbourTable) -> set[str]:
     """Sources with at least one fresh sighting."""
     return {o.source for o in table.entries.values()}
+
+
+class StateOrder:
+    """Per-sender order and age of received vehicle states (the Zenoh state path).
+
+    A lossy link duplicates and reorders states, and delays them by varying amounts. Each
+    state carries its sender's time stamp ``t_unix_s`` (the time of the telemetry it was
+    made from) and a counter ``seq``. :meth:`accept` drops a state that is not newer than
+    the newest one seen from its sender (a duplicate or an overtaken one), and says *when*
+    the position was valid on the receiver's clock, without trusting the sender's clock:
+    the offset ``rx - t_unix_s`` is the clock skew plus the delay; its minimum over the
+    last ``window`` states is the skew plus the smallest delay, so a state is dated
+    ``t_unix_s + min offset`` (never later than its arrival, never earlier than
+    ``max_extra_s`` before it). The neighbour's prediction (:func:`positions_in_link`) then
+    covers the time it spent in transit. Not thread-safe: the caller holds its lock.
+    """
+
+    def __init__(self, window: int = 64, max_extra_s: float = 1.0) -> None:
+        self.window = window
+        self.max_extra_s = max_extra_s
+        self._last: dict[str, tuple[float, int]] = {}
+        self._offsets: dict[str, deque[float]] = {}
+        self.stale = 0  # states dropped as duplicate or out of order
+
+    def accept(self, sender: str, t_stamp_s: float, seq: int, rx_s: float) -> float | None:
+        """The time (receiver's clock, s) the state's position was valid, or None to drop it.
+
+        A sender whose stamps jump back by more than 10 s (a restart with a stepped clock)
+        starts afresh rather than being ignored for that long.
+        """
+        last = self._last.get(sender)
+        if last is not None and (t_stamp_s, seq) <= last and t_stamp_s > last[0] - 10.0:
+            self.stale += 1
+            return None
+        if last is not None and t_stamp_s <= last[0] - 10.0:
+            self._offsets.pop(sender, None)
+        self._last[sender] = (t_stamp_s, seq)
+        offsets = self._offsets.setdefault(sender, deque(maxlen=self.window))
+        offsets.append(rx_s - t_stamp_s)
+        dated = t_stamp_s + min(offsets)
+        return min(max(dated, rx_s - self.max_extra_s), rx_s)

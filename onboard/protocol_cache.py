@@ -3,7 +3,13 @@
 Pure. Offers (documents as received) are validated with :func:`protocols.loader.parse_link`;
 a newer valid version replaces the old one, an invalid, foreign, expired, older or equal one
 is rejected with a logged reason and the old one kept (design.md §3). A document whose
-validity starts in the future waits in ``pending`` and is promoted when it starts.
+validity starts more than the clock-skew tolerance (:data:`protocols.signing.DEFAULT_SKEW_S`,
+2 s) in the future is rejected too, as ``skylane protocol verify`` does (issue 6); one within
+the tolerance is flown at once (the ground's clock may run a little ahead of ours).
+
+Received bytes become offers through :func:`offer_from_bytes`, which applies the same decoding
+rules as the verifier (64 KiB limit, strict UTF-8, no duplicate keys, bounded nesting), so a
+document the CLI refuses is refused in flight for the same reason.
 
 Signatures: a :data:`Verifier` takes the received document and returns the inner link
 document and the problems found. With ``skylane onboard --trust DIR`` it is
@@ -20,10 +26,11 @@ from types import MappingProxyType
 from typing import Any
 
 from onboard.types import Alert, LogLine, ProtocolOffer
+from protocols.canonical import decode_json
 from protocols.errors import Problem, ProtocolRejected
 from protocols.link import Link
 from protocols.loader import parse_link
-from protocols.signing import SIGNED_SCHEMA
+from protocols.signing import DEFAULT_SKEW_S, SIGNED_SCHEMA, freshness_problems
 
 ENVELOPE_KEYS = ("key_id", "signature")
 
@@ -42,12 +49,25 @@ def accept_unsigned(envelope: Mapping[str, Any]) -> tuple[Mapping[str, Any], lis
     return {k: v for k, v in envelope.items() if k not in ENVELOPE_KEYS}, []
 
 
+def offer_from_bytes(t_s: float, key: str, data: bytes) -> ProtocolOffer:
+    """A received document as an offer, decoded as the verifier decodes (never raises).
+
+    Undecodable bytes (too large, not UTF-8, bad JSON, a duplicate key, nested too deeply)
+    become an offer whose document is the reason, a ``str``, which :func:`offer` rejects
+    with that reason and the previous protocol kept.
+    """
+    try:
+        doc: object = decode_json(data, source=key)
+    except ProtocolRejected as exc:
+        doc = "; ".join(p.reason for p in exc.problems)
+    return ProtocolOffer(t_s, key, doc)
+
+
 @dataclass(frozen=True)
 class ProtocolCache:
-    """Active and pending protocol per link id."""
+    """The protocol flown per link id."""
 
     links: Mapping[str, Link] = field(default_factory=lambda: MappingProxyType({}))
-    pending: Mapping[str, Link] = field(default_factory=lambda: MappingProxyType({}))
 
     def active(self, link_id: str, now_unix_s: float) -> Link | None:
         """The link's protocol if present and not expired at ``now_unix_s``."""
@@ -77,8 +97,9 @@ def offer(
     network: str,
     *,
     verify: Verifier = accept_unsigned,
+    skew_s: float = DEFAULT_SKEW_S,
 ) -> tuple[ProtocolCache, CacheReport]:
-    """Apply received documents and promote pending ones whose validity has started.
+    """Apply received documents.
 
     Parameters
     ----------
@@ -91,16 +112,17 @@ def offer(
         The network this vehicle flies in; documents for another are rejected.
     verify : Verifier
         Signature check (placeholder accepts unsigned documents).
+    skew_s : float
+        How far ``valid_from_unix_s`` may lie ahead of ``now_unix_s``, s.
 
     Returns
     -------
     (ProtocolCache, CacheReport)
     """
     offers = list(offers)
-    if not offers and not cache.pending:
-        return cache, CacheReport()  # the common step: nothing arrived, nothing waiting
+    if not offers:
+        return cache, CacheReport()  # the common step: nothing arrived
     links = dict(cache.links)
-    pending = dict(cache.pending)
     log: list[LogLine] = []
     alerts: list[Alert] = []
     replaced: list[str] = []
@@ -112,8 +134,11 @@ def offer(
 
     for item in offers:
         doc = item.document
+        if isinstance(doc, str):  # offer_from_bytes could not decode it: doc is the reason
+            reject(item, doc)
+            continue
         if not isinstance(doc, Mapping):
-            reject(item, "not a JSON object")
+            reject(item, f"expected a JSON object, got {type(doc).__name__}")
             continue
         inner, problems = verify(doc)
         if problems:
@@ -127,37 +152,24 @@ def offer(
         if link.network != network:
             reject(item, f"network {link.network!r} is not {network!r}")
             continue
-        if link.valid_until_unix_s <= now_unix_s:
-            reject(item, f"{link.link_id} v{link.version} expired at {link.valid_until_unix_s}")
-            continue
         current = links.get(link.link_id)
-        newest = max(
-            (x.version for x in (current, pending.get(link.link_id)) if x is not None),
-            default=None,
+        if current is not None and current.document == link.document:
+            continue  # the same document again (a get reply and a put): nothing to do
+        # replay, expiry, not yet valid: the same rules and words as `skylane protocol verify`
+        problems = freshness_problems(
+            link,
+            now_unix_s=now_unix_s,
+            flown_version=None if current is None else current.version,
+            skew_s=skew_s,
+            prefix="",
         )
-        if newest is not None and link.version <= newest:
-            same = current is not None and current.version == link.version
-            if same and current is not None and current.document == link.document:
-                continue  # the same document again (a get reply and a put): nothing to do
-            reject(item, f"{link.link_id} v{link.version} is not newer than v{newest}")
-            continue
-        if link.valid_from_unix_s > now_unix_s:
-            pending[link.link_id] = link
-            log.append(LogLine(item.t_s, "info", f"{link.link_id} v{link.version} pending"))
+        if problems:
+            reject(item, f"{link.link_id} v{link.version}: " + "; ".join(map(str, problems)))
             continue
         links[link.link_id] = link
         replaced.append(link.link_id)
         old = "" if current is None else f" (was v{current.version})"
         log.append(LogLine(item.t_s, "info", f"protocol {link.link_id} v{link.version}{old}"))
 
-    for link_id, link in list(pending.items()):
-        if link.valid_from_unix_s <= now_unix_s:
-            del pending[link_id]
-            if link.valid_until_unix_s > now_unix_s:
-                links[link_id] = link
-                replaced.append(link_id)
-                log.append(
-                    LogLine(now_unix_s, "info", f"protocol {link_id} v{link.version} now valid")
-                )
-    new = ProtocolCache(MappingProxyType(links), MappingProxyType(pending))
+    new = ProtocolCache(MappingProxyType(links))
     return new, CacheReport(tuple(log), tuple(alerts), tuple(replaced))

@@ -12,7 +12,6 @@ from __future__ import annotations
 import asyncio
 import collections
 import contextlib
-import json
 import logging
 import math
 import time
@@ -28,6 +27,7 @@ from onboard.adapters import (
     envelope_from_params,
     stream_requests,
 )
+from onboard.clock import AutopilotClock
 from onboard.executor import (
     COMMANDING,
     ExecutorConfig,
@@ -39,11 +39,17 @@ from onboard.executor import (
 from onboard.failsafe import FailsafeConfig
 from onboard.guidance import GuidanceConfig
 from onboard.mavlink_io import EndpointError, MavlinkLink, parse_endpoint
-from onboard.protocol_cache import Verifier, accept_unsigned
+from onboard.protocol_cache import Verifier, accept_unsigned, offer_from_bytes
 from onboard.types import AutopilotKind, Inputs, ModeRequest, Outputs, ProtocolOffer
-from onboard.zenoh_io import ZenohIO
+from onboard.zenoh_io import (
+    ZenohIO,
+    ZenohNotYetReachable,
+    config_connect_endpoints,
+    load_config_file,
+)
 from protocols.keys import TrustStore
 from protocols.kinematics import FixedWingLimits
+from protocols.mavlink_signing import load_mavlink_key
 from protocols.signing import envelope_verifier
 from protocols.wire import VehicleState
 
@@ -61,6 +67,7 @@ class RunnerConfig:
     zenoh_connect: tuple[str, ...] = ()
     zenoh_listen: tuple[str, ...] = ()
     zenoh: bool = True
+    zenoh_config: str | None = None  # --zenoh-config: a Zenoh JSON5 file (TLS, ACL client)
     protocol_files: tuple[str, ...] = ()
     trust_dir: str | None = None  # --trust: fly only protocols signed by a key in it
     autopilot: AutopilotKind | None = None
@@ -79,6 +86,9 @@ class RunnerConfig:
     climb_max_mps: float = 5.0
     sink_max_mps: float = 5.0
     accel_max_mps2: float = 3.0
+    # --mavlink-key: MAVLink 2 signing key file; sign everything, accept only signed frames
+    mavlink_key: str | None = None
+    setup_signing: bool = False  # --setup-signing: first give the autopilot the key
 
 
 def protocol_verifier(cfg: RunnerConfig) -> Verifier:
@@ -147,15 +157,7 @@ def executor_config(
 
 def read_protocol_files(paths: Sequence[str], now_s: float) -> list[ProtocolOffer]:
     """Protocol documents from files (offline use and tests); unreadable = OSError."""
-    offers = []
-    for path in paths:
-        text = Path(path).read_text()
-        try:
-            doc: object = json.loads(text)
-        except ValueError as exc:
-            doc = f"not JSON: {exc}"
-        offers.append(ProtocolOffer(now_s, path, doc))
-    return offers
+    return [offer_from_bytes(now_s, path, Path(path).read_bytes()) for path in paths]
 
 
 @dataclass
@@ -172,6 +174,12 @@ class Runner:
     memo: AdapterMemo = field(default_factory=AdapterMemo)
     pending_offers: list[ProtocolOffer] = field(default_factory=list)
     last_tick_s: float = 0.0
+    # the watchdog's time base: monotonic wall time by default (it watches this process's own
+    # loop, which stalls in wall time whatever the autopilot's clock does); a lockstep or
+    # paced simulation (the demo) passes its simulated clock, which stops when this process
+    # does (the world waits for the slowest process), so a starved host is not a frozen loop
+    watchdog_clock: Callable[[], float] = time.monotonic
+    last_tick_wall_s: float = 0.0  # watchdog_clock() at the last step
     last_state_pub_s: float = -math.inf
     seq: int = 0
     last_out: Outputs = field(default_factory=Outputs)
@@ -220,6 +228,7 @@ class Runner:
             self.latencies_s.append(time.perf_counter() - store.position_perf_s)
         self.last_out = out
         self.last_tick_s = now
+        self.last_tick_wall_s = self.watchdog_clock()
         # 10% slack: ticks at 20 Hz then publish every other one, a steady 10 Hz
         if now - self.last_state_pub_s >= 0.9 / self.cfg.state_rate_hz:
             self.publish_state(now)
@@ -341,7 +350,8 @@ class Runner:
         while not stop.is_set():
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(stop.wait(), self.cfg.watchdog_s / 2)
-            if self.clock() - self.last_tick_s > self.cfg.watchdog_s and self.last_tick_s > 0:
+            gap_s = self.watchdog_clock() - self.last_tick_wall_s
+            if gap_s > self.cfg.watchdog_s and self.last_tick_wall_s > 0:
                 self.hand_back(f"no executor step for {self.cfg.watchdog_s} s")
 
 
@@ -381,16 +391,37 @@ def envelope_param_names(kind: AutopilotKind) -> list[str]:
 
 
 async def start(
-    cfg: RunnerConfig, stack: contextlib.AsyncExitStack, *, clock: Callable[[], float] = time.time
+    cfg: RunnerConfig,
+    stack: contextlib.AsyncExitStack,
+    *,
+    clock: Callable[[], float] = time.time,
+    autopilot_clock: AutopilotClock | None = None,
 ) -> Runner:
-    """Open the links, meet the autopilot, read its envelope; everything closes with ``stack``."""
+    """Open the links, meet the autopilot, read its envelope; everything closes with ``stack``.
+
+    With ``autopilot_clock`` (``--clock autopilot``) the link feeds it the autopilot's
+    time_boot_ms and stamps own telemetry with it; ``clock`` must then read it.
+    """
     endpoint = parse_endpoint(cfg.mavlink)
+    if cfg.setup_signing and cfg.mavlink_key is None:
+        raise EndpointError("--setup-signing needs --mavlink-key FILE (the key to give)")
+    key = load_mavlink_key(cfg.mavlink_key) if cfg.mavlink_key is not None else None
     mav = await stack.enter_async_context(
-        MavlinkLink(endpoint, clock=clock, kind_override=cfg.autopilot)
+        MavlinkLink(
+            endpoint,
+            clock=clock,
+            kind_override=cfg.autopilot,
+            autopilot_clock=autopilot_clock,
+            mavlink_key=key,
+        )
     )
+    if key is None:
+        log.info("%s: no --mavlink-key: MAVLink frames are not signed", cfg.vehicle)
+    elif cfg.setup_signing:
+        await mav.setup_signing(cfg.connect_timeout_s)
     status = await mav.wait_heartbeat(cfg.connect_timeout_s)
     kind = cfg.autopilot or status.kind
-    for request in stream_requests():
+    for request in stream_requests(kind):
         mav.send_command(request)
     names = envelope_param_names(kind) if kind is not None else []
     deadline = time.monotonic() + cfg.param_timeout_s
@@ -402,17 +433,31 @@ async def start(
         await asyncio.sleep(0.2)
     zio = None
     if cfg.zenoh and (cfg.autopilot or status.kind):
-        zio = stack.enter_context(
-            ZenohIO(
-                cfg.network,
-                cfg.vehicle,
-                connect=cfg.zenoh_connect,
-                listen=cfg.zenoh_listen,
-                clock=clock,
-            )
-        )
-        if cfg.zenoh_connect:
-            await wait_zenoh_peer(zio, cfg.zenoh_connect, cfg.connect_timeout_s)
+        endpoints = list(cfg.zenoh_connect)
+        if not endpoints and cfg.zenoh_config is not None:
+            endpoints = config_connect_endpoints(load_config_file(cfg.zenoh_config))
+        deadline = time.monotonic() + cfg.connect_timeout_s
+        while zio is None:
+            # a vehicle that only connects is a Zenoh client (onboard.zenoh_io.make_config),
+            # whose session does not open until a router or peer answers: retry until the
+            # connect timeout, as a peer session's background retries would
+            try:
+                zio = stack.enter_context(
+                    ZenohIO(
+                        cfg.network,
+                        cfg.vehicle,
+                        connect=cfg.zenoh_connect,
+                        listen=cfg.zenoh_listen,
+                        clock=clock,
+                        config_file=cfg.zenoh_config,
+                    )
+                )
+            except ZenohNotYetReachable:
+                if time.monotonic() > deadline:
+                    raise _unreachable(endpoints, cfg.connect_timeout_s) from None
+                await asyncio.sleep(0.2)
+        if endpoints:
+            await wait_zenoh_peer(zio, endpoints, cfg.connect_timeout_s, deadline=deadline)
     return build_runner(cfg, mav, zio, clock=clock)
 
 
@@ -420,17 +465,30 @@ class ZenohUnreachable(OSError):
     """No Zenoh peer or router reachable at the --zenoh-connect endpoints (exit 2)."""
 
 
-async def wait_zenoh_peer(zio: ZenohIO, endpoints: Sequence[str], timeout_s: float) -> None:
+async def wait_zenoh_peer(
+    zio: ZenohIO, endpoints: Sequence[str], timeout_s: float, *, deadline: float | None = None
+) -> None:
     """Wait until the session has a peer or a router; raise :class:`ZenohUnreachable` if not.
 
     Zenoh opens a peer session even when nothing answers at its connect endpoints (it keeps
     retrying in the background), so reachability is checked on the session's peer list.
+    ``deadline`` (monotonic s) overrides ``now + timeout_s`` when part of the time is spent.
     """
-    deadline = time.monotonic() + timeout_s
+    if deadline is None:
+        deadline = time.monotonic() + timeout_s
     while not zio.connected():
         if time.monotonic() > deadline:
-            raise ZenohUnreachable(
-                f"no Zenoh peer or router reachable at {', '.join(endpoints)} within "
-                f"{timeout_s:g} s (--zenoh-connect; is the ground or a router running there?)"
-            )
+            raise _unreachable(endpoints, timeout_s)
         await asyncio.sleep(0.05)
+
+
+def _unreachable(endpoints: Sequence[str], timeout_s: float) -> ZenohUnreachable:
+    hint = "is the ground or a router running there?"
+    if any(e.startswith(("tls/", "quic/")) for e in endpoints):
+        # a TLS ground that refuses our certificate looks the same to a client as no ground
+        # at all (zenoh only says "Unable to connect")
+        hint += " does it accept this vehicle's certificate?"
+    return ZenohUnreachable(
+        f"no Zenoh peer or router reachable at {', '.join(endpoints)} within "
+        f"{timeout_s:g} s (--zenoh-connect; {hint})"
+    )

@@ -4,15 +4,42 @@ Everything here is a frozen dataclass in SI units. The ``*_io`` modules build th
 MAVLink and Zenoh and turn the outputs back into messages; the executor never sees either.
 Times ``t_s`` are on the executor's injected clock (Unix seconds in production, simulated in
 tests): the receive time of the message, not the autopilot's boot time.
+
+The sensed inputs (:class:`OwnTelemetry`, :class:`NeighbourObservation`) refuse, with
+:class:`ImpossibleValue`, numbers no aircraft can have: NaN, infinities, a latitude beyond
+90 deg, an altitude outside ``ALT_RANGE_M``. The decoders drop (and count) such a message
+instead of clipping it, so a corrupted frame never becomes a setpoint (design.md §3).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from enum import StrEnum
 from typing import Literal
 
 Vec3 = tuple[float, float, float]
+
+#: altitudes (m AMSL) an aircraft can report: below the Dead Sea shore to the Karman line
+ALT_RANGE_M = (-1_000.0, 100_000.0)
+#: airspeeds (m/s) a UAS can report (none flies supersonic)
+AIRSPEED_RANGE_MPS = (0.0, 343.0)
+
+
+class ImpossibleValue(ValueError):
+    """A sensed value no aircraft can have (the message carrying it is dropped)."""
+
+
+def _check_position(what: str, lat_deg: float, lon_deg: float, alt_m: float) -> None:
+    if not (abs(lat_deg) <= 90.0 and abs(lon_deg) <= 180.0):  # False for NaN too
+        raise ImpossibleValue(f"{what}: latitude {lat_deg} / longitude {lon_deg} deg")
+    if not ALT_RANGE_M[0] <= alt_m <= ALT_RANGE_M[1]:
+        raise ImpossibleValue(f"{what}: altitude {alt_m} m AMSL")
+
+
+def _check_finite(what: str, *values: float) -> None:
+    if not all(math.isfinite(v) for v in values):
+        raise ImpossibleValue(f"{what}: not finite {values}")
 
 
 class AutopilotKind(StrEnum):
@@ -47,6 +74,15 @@ class OwnTelemetry:
     vel_ned_mps: Vec3
     airspeed_mps: float | None = None
     heading_deg: float | None = None
+
+    def __post_init__(self) -> None:
+        _check_finite("own telemetry", self.t_s, *self.vel_ned_mps)
+        _check_position("own telemetry", self.lat_deg, self.lon_deg, self.alt_m)
+        a = self.airspeed_mps
+        if a is not None and not AIRSPEED_RANGE_MPS[0] <= a <= AIRSPEED_RANGE_MPS[1]:
+            raise ImpossibleValue(f"own telemetry: airspeed {a} m/s")
+        if self.heading_deg is not None:
+            _check_finite("own telemetry heading", self.heading_deg)
 
 
 @dataclass(frozen=True)
@@ -89,6 +125,14 @@ class NeighbourObservation:
     alt_m: float | None = None
     vel_ned_mps: Vec3 | None = None
     rel_ned_m: Vec3 | None = None
+
+    def __post_init__(self) -> None:
+        what = f"neighbour {self.source}:{self.neighbour_id}"
+        _check_finite(what, self.t_s, *(self.vel_ned_mps or ()), *(self.rel_ned_m or ()))
+        if self.lat_deg is not None or self.lon_deg is not None or self.alt_m is not None:
+            if self.lat_deg is None or self.lon_deg is None or self.alt_m is None:
+                raise ImpossibleValue(f"{what}: a partial position")
+            _check_position(what, self.lat_deg, self.lon_deg, self.alt_m)
 
     @property
     def key(self) -> str:

@@ -15,29 +15,101 @@ once per step (latest-value semantics for the route, every protocol document kep
 
 from __future__ import annotations
 
+import heapq
 import json
 import logging
+import re
 import threading
+import zlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import zenoh
 
+from onboard.neighbours import StateOrder
+from onboard.protocol_cache import offer_from_bytes
 from onboard.types import AdmissionRequest, Alert, NeighbourObservation, ProtocolOffer
+from protocols import topics
 from protocols.errors import ProtocolRejected
+from protocols.faults import FaultConfig, FaultCounters, FaultModel
 from protocols.wire import VehicleState, decode
 
 log = logging.getLogger("skylane.onboard.zenoh")
 
 
-def make_config(connect: Sequence[str] = (), listen: Sequence[str] = ()) -> zenoh.Config:
-    """A peer configuration with multicast scouting off and explicit endpoints."""
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
+class ZenohNotYetReachable(OSError):
+    """A client session found nothing at its connect endpoints (the caller may retry)."""
+
+
+class ZenohConfigError(OSError):
+    """A ``--zenoh-config`` file that cannot be read or that Zenoh refuses (one line, exit 2)."""
+
+
+def zenoh_reason(exc: BaseException) -> str:
+    """Zenoh's message on one line, without its Rust source locations."""
+    text = str(exc)
+    m = re.search(r'msg: "((?:[^"\\]|\\.)*)"', text)
+    if m:
+        where = re.search(r"line: (\d+), column: (\d+)", text)
+        text = m.group(1).replace('\\"', '"')
+        if where:
+            text += f" (line {where.group(1)}, column {where.group(2)})"
+    else:
+        pest = re.search(r"-->\s*(\d+):(\d+)", text)
+        expected = re.search(r"=\s*([^\n]+)", text)
+        if pest and expected:  # a JSON5 syntax error, drawn over several lines
+            text = f"line {pest.group(1)}, column {pest.group(2)}: {expected.group(1)}"
+    text = re.sub(r"\s+at /\S+?\.rs:\d+\.?", "", text)
+    return " ".join(text.split()).rstrip(".")
+
+
+def load_config_file(path: str) -> zenoh.Config:
+    """A Zenoh config from a JSON5 (or JSON, YAML) file, or :class:`ZenohConfigError`."""
+    try:
+        return zenoh.Config.from_file(str(path))
+    except zenoh.ZError as exc:
+        raise ZenohConfigError(f"Zenoh config {path}: {zenoh_reason(exc)}") from None
+
+
+def config_connect_endpoints(config: zenoh.Config) -> list[str]:
+    """The connect endpoints a config holds for its mode (to wait for one of them)."""
+    mode = json.loads(config.get_json("mode")) or "peer"
+    value = json.loads(config.get_json("connect/endpoints"))
+    if isinstance(value, dict):  # per-mode lists: {"peer": [...], "client": [...]}
+        value = value.get(mode, [])
+    return [str(v) for v in value] if isinstance(value, list) else []
+
+
+def make_config(
+    connect: Sequence[str] = (), listen: Sequence[str] = (), config_file: str | None = None
+) -> zenoh.Config:
+    """A session configuration with multicast scouting off and explicit endpoints.
+
+    Without a file the mode is ``client`` when the vehicle only connects (the usual case: to
+    the ground), so that the ground routes the other vehicles' states to it (a peer that
+    connects to a peer gets that peer's own publications only, not what its other peers
+    publish: tests/onboard/test_onboard_zenoh_io.py shows both), and ``peer`` when it listens.
+
+    With ``config_file`` (``--zenoh-config``: TLS, a client of the ground, see
+    docs/zenoh-security.md) the file is the base: its mode and endpoints stand unless
+    ``connect`` / ``listen`` are given, which replace the file's lists; multicast scouting
+    is turned off whatever the file says.
+    """
+    if config_file is None:
+        conf = zenoh.Config()
+        conf.insert_json5("mode", '"client"' if connect and not listen else '"peer"')
+    else:
+        conf = load_config_file(config_file)
     conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
-    conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    for key, endpoints in (("connect/endpoints", connect), ("listen/endpoints", listen)):
+        if endpoints or config_file is None:
+            try:
+                conf.insert_json5(key, json.dumps(list(endpoints)))
+            except zenoh.ZError as exc:
+                raise ZenohConfigError(
+                    f"bad Zenoh endpoint in {list(endpoints)}: {zenoh_reason(exc)}"
+                ) from None
     return conf
 
 
@@ -82,34 +154,45 @@ class ZenohIO:
         connect: Sequence[str] = (),
         listen: Sequence[str] = (),
         clock: Callable[[], float],
+        faults: FaultConfig | None = None,
+        config_file: str | None = None,
     ) -> None:
         self.network = network
         self.vehicle = vehicle
         self.clock = clock
-        self._config = make_config(connect, listen)
+        # fault injection on the received vehicle states (the demo's --loss ...): payloads
+        # wait in a due-time heap until drain() finds them due; one seeded stream per vehicle
+        self._faults: FaultModel[bytes] | None = None
+        if faults is not None and faults.active:
+            self._faults = FaultModel(faults, (zlib.crc32(vehicle.encode()),))
+        self._held: list[tuple[float, int, bytes]] = []  # (due, arrival order, payload)
+        self._held_n = 0
+        self._order = StateOrder()  # duplicates and overtaken states dropped, by sender
+        self._own_state_key = topics.state_key(network, vehicle)
+        self._config = make_config(connect, listen, config_file)
         self._inbox = _Inbox()
         self._session: Any = None
         self._entities: list[Any] = []
         self._watched: set[str] = set()
         self._state_pub: Any = None
 
-    def key(self, *parts: str) -> str:
-        return "/".join(("skylane", self.network, *parts))
-
     def __enter__(self) -> ZenohIO:
         try:
             self._session = zenoh.open(self._config)
         except zenoh.ZError as exc:
-            raise OSError(f"cannot open the Zenoh session: {exc}") from None
-        s = self._session
-        self._entities.append(s.liveliness().declare_token(self.key("alive", self.vehicle)))
-        self._entities.append(s.declare_subscriber(self.key("route", self.vehicle), self._on_route))
+            reason = zenoh_reason(exc)
+            if reason.startswith("Unable to connect"):  # a client with no router or peer up yet
+                raise ZenohNotYetReachable(f"cannot open the Zenoh session: {reason}") from None
+            raise OSError(f"cannot open the Zenoh session: {reason}") from None
+        s, net = self._session, self.network
+        self._entities.append(s.liveliness().declare_token(topics.alive_key(net, self.vehicle)))
         self._entities.append(
-            s.declare_subscriber(self.key("vehicle", "*", "state"), self._on_state)
+            s.declare_subscriber(topics.route_key(net, self.vehicle), self._on_route)
         )
-        self._state_pub = s.declare_publisher(self.key("vehicle", self.vehicle, "state"))
+        self._entities.append(s.declare_subscriber(topics.states_selector(net), self._on_state))
+        self._state_pub = s.declare_publisher(self._own_state_key)
         self._entities.append(self._state_pub)
-        s.get(self.key("route", self.vehicle), self._on_reply_route, timeout=5.0)
+        s.get(topics.route_key(net, self.vehicle), self._on_reply_route, timeout=5.0)
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -133,7 +216,7 @@ class ZenohIO:
             if link_id in self._watched or self._session is None:
                 continue
             self._watched.add(link_id)
-            key = self.key("link", link_id, "protocol")
+            key = topics.protocol_key(self.network, link_id)
             self._entities.append(self._session.declare_subscriber(key, self._on_protocol))
             self._session.get(key, self._on_reply_protocol, timeout=5.0)
 
@@ -144,13 +227,9 @@ class ZenohIO:
 
     def _on_protocol(self, sample: Any) -> None:
         key = str(sample.key_expr)
-        data = sample.payload.to_bytes()
-        try:
-            doc: object = json.loads(data)
-        except (UnicodeDecodeError, ValueError) as exc:
-            doc = f"not JSON: {exc}"  # the cache rejects non-objects with a logged reason
+        item = offer_from_bytes(self.clock(), key, sample.payload.to_bytes())
         with self._inbox.lock:
-            self._inbox.protocols.append(ProtocolOffer(self.clock(), key, doc))
+            self._inbox.protocols.append(item)
             self._seen()
 
     def _on_reply_protocol(self, reply: Any) -> None:
@@ -172,27 +251,56 @@ class ZenohIO:
             self._on_route(reply.ok)
 
     def _on_state(self, sample: Any) -> None:
+        if str(sample.key_expr) == self._own_state_key:  # own state echoed: not a neighbour
+            return
+        payload = sample.payload.to_bytes()
+        if self._faults is not None:
+            with self._inbox.lock:
+                self._hold(self._faults.admit(self.clock(), payload))
+            return
+        self._state(payload, self.clock())
+
+    def _hold(self, deliveries: list[tuple[float, bytes]]) -> None:
+        for at, payload in deliveries:  # the caller holds the inbox lock
+            self._held_n += 1
+            heapq.heappush(self._held, (at, self._held_n, payload))
+
+    def _state(self, payload: bytes, rx_s: float) -> None:
+        """A vehicle state that arrived at ``rx_s``: a neighbour sighting, unless it is this
+        vehicle's own, another network's, or not newer than its sender's last one."""
         try:
-            state = decode(sample.payload.to_bytes())
+            state = decode(payload)
         except ProtocolRejected as exc:
             with self._inbox.lock:
                 self._inbox.rejected += 1
-            log.debug("state on %s rejected: %s", sample.key_expr, exc)
+            log.debug("state rejected: %s", exc)
             return
         if state.vehicle == self.vehicle or state.network != self.network:
             return
-        obs = NeighbourObservation(
-            "zenoh",
-            state.vehicle,
-            self.clock(),
-            lat_deg=state.lat_deg,
-            lon_deg=state.lon_deg,
-            alt_m=state.alt_m,
-            vel_ned_mps=state.vel_ned_mps,
-        )
         with self._inbox.lock:
+            t_s = self._order.accept(state.vehicle, state.t_unix_s, state.seq, rx_s)
+            if t_s is None:
+                return
+            obs = NeighbourObservation(
+                "zenoh",
+                state.vehicle,
+                t_s,
+                lat_deg=state.lat_deg,
+                lon_deg=state.lon_deg,
+                alt_m=state.alt_m,
+                vel_ned_mps=state.vel_ned_mps,
+            )
             self._inbox.neighbours.append(obs)
             self._seen()
+
+    def fault_counters(self) -> FaultCounters | None:
+        """What the fault injection did to received states (None without it)."""
+        return None if self._faults is None else self._faults.counters
+
+    @property
+    def stale_states(self) -> int:
+        """States dropped as duplicates or overtaken (received out of order)."""
+        return self._order.stale
 
     def request_admission(self, request: AdmissionRequest) -> None:
         """``get`` on ``admission/<link>`` with the entry state; the reply is a
@@ -226,7 +334,10 @@ class ZenohIO:
                 log.info("admission to %s not granted: %s", link_id, doc.get("reason", ""))
 
         self._session.get(
-            self.key("admission", link_id), on_reply, payload=json.dumps(body), timeout=5.0
+            topics.admission_key(self.network, link_id),
+            on_reply,
+            payload=json.dumps(body),
+            timeout=5.0,
         )
 
     # ------------------------------------------------------------------ runner side
@@ -243,6 +354,15 @@ class ZenohIO:
     ]:
         """(protocol offers, neighbour sightings, latest route or None, last sample time)."""
         inbox = self._inbox
+        if self._faults is not None:  # delayed states now due arrive now (at their due time)
+            now = self.clock()
+            due: list[tuple[float, int, bytes]] = []
+            with inbox.lock:
+                self._hold(self._faults.release(now))
+                while self._held and self._held[0][0] <= now:
+                    due.append(heapq.heappop(self._held))
+            for at, _, payload in due:
+                self._state(payload, at)
         with inbox.lock:
             protocols, neighbours = inbox.protocols, inbox.neighbours
             inbox.protocols, inbox.neighbours = [], []
@@ -277,4 +397,6 @@ class ZenohIO:
             "limit": None,
             "other": "",
         }
-        self._session.put(self.key("alert", alert.kind, self.vehicle), json.dumps(body))
+        self._session.put(
+            topics.alert_key(self.network, alert.kind, self.vehicle), json.dumps(body)
+        )

@@ -24,6 +24,7 @@ import pymap3d
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from pymavlink.generator import mavcrc
 
+from protocols.mavlink_signing import IFLAG_SIGNED
 from sitl.autopilot import (
     Ack,
     CommandRequest,
@@ -41,6 +42,7 @@ from sitl.autopilot import (
     StatusText,
 )
 from sitl.flavours import Frame, Msg
+from sitl.link_signing import LinkSigning, SetupSigning
 from sitl.params import ParamValue
 
 log = logging.getLogger(__name__)
@@ -117,10 +119,16 @@ class Packer:
 PACKERS: dict[Msg, Packer] = {m: Packer(c) for m, c in MSG_CLASSES.items()}
 
 
-def frame_bytes(packer: Packer, payload: bytes, sysid: int, compid: int, seq: int) -> bytes:
-    """A MAVLink 2 frame (unsigned) around ``payload`` (trailing zeros truncated)."""
+def frame_bytes(
+    packer: Packer, payload: bytes, sysid: int, compid: int, seq: int, incompat: int = 0
+) -> bytes:
+    """A MAVLink 2 frame around ``payload`` (trailing zeros truncated), without a signature.
+
+    ``incompat`` 0x01 (IFLAG_SIGNED) marks a frame that a signature will follow: the flag is
+    inside the CRC, so it is set before the CRC is computed.
+    """
     p = payload.rstrip(b"\x00") or b"\x00"
-    header = _HEADER.pack(0xFD, len(p), 0, 0, seq, sysid, compid, packer.id_lo, packer.id_hi)
+    header = _HEADER.pack(0xFD, len(p), incompat, 0, seq, sysid, compid, packer.id_lo, packer.id_hi)
     body = header[1:] + p
     return header[:1] + body + _CRC.pack(_crc16(body + packer.crc_extra, 0xFFFF))
 
@@ -187,6 +195,8 @@ class VehicleLink:
         self.seq = 0
         self.bad_frames = 0
         self.ignored = 0
+        # MAVLink 2 signing (sitl.link_signing): off until a key or SETUP_SIGNING
+        self.signing = LinkSigning(sysid)
         self._new_parser()
 
     def _new_parser(self) -> None:
@@ -196,12 +206,16 @@ class VehicleLink:
     # ---------------------------------------------------------------- out
     def frame(self, msg: Msg, values: Sequence[Any]) -> bytes:
         packer = PACKERS[msg]
-        out = frame_bytes(packer, packer.payload(values), self.sysid, self.compid, self.seq)
-        self.seq = (self.seq + 1) & 0xFF
-        return out
+        return self.frame_payload(msg, packer.payload(values))
 
     def frame_payload(self, msg: Msg, payload: bytes) -> bytes:
-        out = frame_bytes(PACKERS[msg], payload, self.sysid, self.compid, self.seq)
+        if self.signing.signer is None:
+            out = frame_bytes(PACKERS[msg], payload, self.sysid, self.compid, self.seq)
+        else:
+            unsigned = frame_bytes(
+                PACKERS[msg], payload, self.sysid, self.compid, self.seq, IFLAG_SIGNED
+            )
+            out = self.signing.sign(unsigned)
         self.seq = (self.seq + 1) & 0xFF
         return out
 
@@ -247,7 +261,7 @@ class VehicleLink:
         return None
 
     # ---------------------------------------------------------------- in
-    def feed(self, data: bytes) -> list[Request]:
+    def feed(self, data: bytes) -> list[Request | SetupSigning]:
         """Parse a datagram; returns the requests addressed to this vehicle (never raises).
 
         Every datagram is parsed on its own (clients send whole frames per datagram), so a
@@ -265,8 +279,10 @@ class VehicleLink:
             self._new_parser()
             self.bad_frames += 1
             return []
-        out = []
+        out: list[Request | SetupSigning] = []
         for m in msgs:
+            if self.signing.signer is not None and not self._signed_ok(m):
+                continue  # unsigned, forged or replayed: changes nothing
             try:
                 req = self._translate(m)
             except Exception as exc:  # absurd field values: ignore the message, keep going
@@ -277,6 +293,14 @@ class VehicleLink:
                 out.append(req)
         return out
 
+    def _signed_ok(self, m: Any) -> bool:
+        if m.get_type() == "BAD_DATA":
+            return True  # counted as a bad frame by _translate
+        return self.signing.accept(
+            bytes(m.get_msgbuf()),
+            lambda: f"{m.get_type()} from {m.get_srcSystem()}/{m.get_srcComponent()}",
+        )
+
     def _for_me(self, m: Any) -> bool:
         target = getattr(m, "target_system", 0)
         if target not in (0, self.sysid):
@@ -284,7 +308,7 @@ class VehicleLink:
         comp = getattr(m, "target_component", 0)
         return comp in (0, self.compid)
 
-    def _translate(self, m: Any) -> Request | None:
+    def _translate(self, m: Any) -> Request | SetupSigning | None:
         t = m.get_type()
         if t in ("BAD_DATA", "UNKNOWN") or t.startswith("UNKNOWN"):
             self.bad_frames += 1
@@ -364,6 +388,8 @@ class VehicleLink:
             return RequestDataStream(m.req_stream_id, m.req_message_rate, bool(m.start_stop))
         if t == "MISSION_REQUEST_LIST":
             return MissionRequestList(getattr(m, "mission_type", 0))
+        if t == "SETUP_SIGNING":
+            return SetupSigning(bytes(m.secret_key), int(m.initial_timestamp), *src)
         return None
 
     def _latlon_to_enu(self, lat_deg: float, lon_deg: float) -> tuple[float, float] | None:

@@ -21,10 +21,12 @@ from pathlib import Path
 
 import numpy as np
 
-from sitl.autopilot import Autopilot, AutopilotConfig, Reply, SendMessage
+from protocols.faults import FaultConfig
+from sitl.autopilot import Autopilot, AutopilotConfig, Reply, SendMessage, StatusText
 from sitl.clock import FixedStepper, RealtimeClock
 from sitl.firmware import make_autopilot
-from sitl.flavours import STREAMABLE, Flavour, Msg
+from sitl.flavours import STREAMABLE, Flavour, Msg, Severity
+from sitl.link_signing import SetupSigning
 from sitl.mavlink_io import Geodesy, VehicleLink, tlog_record
 from sitl.models import FixedWingParams, MulticopterParams
 from sitl.sensors import (
@@ -108,6 +110,9 @@ class SitlConfig:
     start_unix_s: float | None = None  # tlog and GPS time of t = 0 (None: the wall clock)
     fw: FixedWingParams | None = None
     mc: MulticopterParams | None = None
+    faults: FaultConfig | None = None  # injected on the UDP edge by serve (sitl.udp_io)
+    # MAVLink 2 signing key (32 bytes) of every vehicle; None: unsigned until SETUP_SIGNING
+    mavlink_key: bytes | None = None
 
 
 class StreamSchedule:
@@ -231,6 +236,10 @@ class Sitl:
             self.geo, self.swarm, self.autopilots, self.links, self.start_unix_s
         )
         self.stepper = FixedStepper(config.tick_s)
+        for link in self.links:  # signing timestamps follow the simulated unix time
+            link.signing.time_unix = self._unix_now
+            if config.mavlink_key is not None:
+                link.signing.set_key(config.mavlink_key)
         self._next_nav_s = 0.0
         self._out: list[list[bytes]] = [[] for _ in range(self.n)]
         self._sensor_setup(specs)
@@ -243,6 +252,14 @@ class Sitl:
     @property
     def time_s(self) -> float:
         return self.stepper.time_s
+
+    def _unix_now(self) -> float:
+        return self.start_unix_s + self.stepper.time_s
+
+    @property
+    def signing_rejected(self) -> int:
+        """Frames dropped by the MAVLink signing checks (unsigned, bad signature, replay)."""
+        return sum(link.signing.rejected_total for link in self.links)
 
     # ------------------------------------------------------------------ stepping
     def tick(self) -> None:
@@ -287,6 +304,9 @@ class Sitl:
         now = self.time_s
         for req in self.links[i].feed(data):
             log.debug("vehicle %d <- %r", self.links[i].sysid, req)
+            if isinstance(req, SetupSigning):
+                self._setup_signing(i, req, now)
+                continue
             try:
                 replies = self.autopilots[i].handle(req, now)
             except Exception:  # an emulation bug must not take the server down
@@ -294,6 +314,16 @@ class Sitl:
                 continue
             self._replies(i, replies, now)
         self.flush()
+
+    def _setup_signing(self, i: int, req: SetupSigning, now: float) -> None:
+        # ArduPilot (GCS_Signing.cpp handle_setup_signing): refused while armed, with this
+        # STATUSTEXT; otherwise applied at once, no reply. Who sent it does not matter
+        # (when signing is on, only a correctly signed SETUP_SIGNING gets this far).
+        if self.autopilots[i].armed:
+            reply = StatusText(Severity.WARNING, "ERROR: Won't setup signing when armed")
+            self._replies(i, [reply], now)
+            return
+        self.links[i].signing.setup(req)
 
     def _replies(self, i: int, replies: Sequence[Reply], now: float) -> None:
         link = self.links[i]
@@ -432,6 +462,7 @@ class ServeStats:
     sim_s: float = 0.0
     wall_s: float = 0.0
     ticks: int = 0
+    faults: dict[str, dict[str, float]] | None = None  # sitl.udp_io.fault_report at the end
 
     @property
     def realtime_factor(self) -> float:
@@ -451,9 +482,11 @@ async def serve(
     cannot use), calls ``on_ready`` with one line per vehicle, and closes everything (and
     the tlogs) on the way out.
     """
-    from sitl.udp_io import open_links
+    from sitl.udp_io import fault_report, open_links
 
-    links = await open_links(endpoint, sitl.n, sitl.receive)
+    links = await open_links(
+        endpoint, sitl.n, sitl.receive, faults=sitl.config.faults, time_scale=speedup
+    )
     sitl.sink = lambda i, data: links[i].send(data)
     stats = ServeStats()
     try:
@@ -466,6 +499,9 @@ async def serve(
         async with asyncio.TaskGroup() as tg:
             tg.create_task(_realtime_loop(sitl, speedup, stop, stats))
     finally:
+        stats.faults = fault_report(links)
+        if stats.faults is not None:
+            log.info("fault injection (%s): %s", sitl.config.faults, stats.faults)
         for link in links:
             link.close()
         sitl.close()

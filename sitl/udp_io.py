@@ -4,6 +4,14 @@
 answering whoever writes to it on the same socket (PX4 SITL's convention: MAVSDK listening
 on ``udpin://0.0.0.0:14540`` hears vehicle 1). ``udpin://HOST:PORT``: vehicle i binds
 HOST:PORT+i and sends to the address that last sent it a datagram (nothing before that).
+
+Fault injection (``skylane sitl --loss/--jitter-ms/...``, the demo's ``--loss``): with a
+:class:`protocols.faults.FaultConfig`, every datagram in either direction goes through a
+seeded :class:`protocols.faults.FaultModel` of its own (vehicle i's stream keys ``(i, 0)``
+from the vehicle, ``(i, 1)`` to it), which drops, delays (``loop.call_later``), duplicates
+and reorders it. Delays are in simulated time: ``time_scale`` simulated seconds pass per
+wall second, so a 50 ms jitter is 50 simulated ms at any speed-up. A vehicle learns its
+``udpin`` peer only from datagrams that get through.
 """
 
 from __future__ import annotations
@@ -13,7 +21,9 @@ import ipaddress
 import logging
 import socket
 from collections.abc import Callable
+from typing import Any
 
+from protocols.faults import FaultConfig, FaultCounters, FaultModel, total
 from sitl.server import Endpoint, SitlError
 
 log = logging.getLogger(__name__)
@@ -42,6 +52,15 @@ class _Protocol(asyncio.DatagramProtocol):
         self.link = link
 
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        if self.link.fault_in is not None:
+            self.link.through(self.link.fault_in, (data, addr), self.deliver)
+        else:
+            self.deliver((data, addr))
+
+    def deliver(self, item: tuple[bytes, tuple[str, int]]) -> None:
+        data, addr = item
+        if self.link.transport is None:  # closed while the datagram was delayed
+            return
         self.link.peer = addr if self.link.mode == "udpin" else self.link.peer
         try:
             self.link.on_data(self.link.index, data)
@@ -62,6 +81,8 @@ class UdpLink:
         mode: str,
         peer: tuple[str, int] | None,
         on_data: Callable[[int, bytes], None],
+        faults: FaultConfig | None = None,
+        time_scale: float = 1.0,
     ) -> None:
         self.index = index
         self.mode = mode
@@ -69,10 +90,55 @@ class UdpLink:
         self.on_data = on_data
         self.transport: asyncio.DatagramTransport | None = None
         self.local: tuple[str, int] | None = None
+        self.fault_out: FaultModel[Any] | None = None
+        self.fault_in: FaultModel[Any] | None = None
+        if faults is not None and faults.active:
+            self.fault_out = FaultModel(faults, (index, 0))
+            self.fault_in = FaultModel(faults, (index, 1))
+        self.time_scale = time_scale
 
     def send(self, data: bytes) -> None:
+        if self.fault_out is not None:
+            self.through(self.fault_out, data, self._sendto)
+        else:
+            self._sendto(data)
+
+    def _sendto(self, data: bytes) -> None:
         if self.transport is not None and self.peer is not None and not self.transport.is_closing():
             self.transport.sendto(data, self.peer)
+
+    # ------------------------------------------------------------------ fault injection
+    def _sim_now_s(self) -> float:
+        return asyncio.get_running_loop().time() * self.time_scale
+
+    def through(self, model: FaultModel[Any], item: Any, deliver: Callable[[Any], None]) -> None:
+        """Pass ``item`` through ``model`` and deliver what comes out when it is due."""
+        now = self._sim_now_s()
+        self._schedule(model.admit(now, item), now, deliver)
+        if model.holding:  # a reordered datagram waits for its successor, but not for ever
+            asyncio.get_running_loop().call_later(
+                model.config.hold_max_ms * 1e-3 / self.time_scale, self._release, model, deliver
+            )
+
+    def _release(self, model: FaultModel[Any], deliver: Callable[[Any], None]) -> None:
+        now = self._sim_now_s()
+        self._schedule(model.release(now), now, deliver)
+
+    def _schedule(
+        self, deliveries: list[tuple[float, Any]], now: float, deliver: Callable[[Any], None]
+    ) -> None:
+        loop = asyncio.get_running_loop()
+        for at, item in deliveries:
+            if at <= now:
+                deliver(item)
+            else:
+                loop.call_later((at - now) / self.time_scale, deliver, item)
+
+    def fault_counters(self) -> tuple[FaultCounters, FaultCounters] | None:
+        """(from the vehicle, to the vehicle) counters, or None without fault injection."""
+        if self.fault_out is None or self.fault_in is None:
+            return None
+        return self.fault_out.counters, self.fault_in.counters
 
     def describe(self) -> str:
         if self.mode == "udpout":
@@ -92,9 +158,18 @@ def _factory(link: UdpLink) -> Callable[[], _Protocol]:
 
 
 async def open_links(
-    endpoint: Endpoint, n: int, on_data: Callable[[int, bytes], None]
+    endpoint: Endpoint,
+    n: int,
+    on_data: Callable[[int, bytes], None],
+    *,
+    faults: FaultConfig | None = None,
+    time_scale: float = 1.0,
 ) -> list[UdpLink]:
-    """Open the n sockets of ``endpoint`` (all or none; raises EndpointError)."""
+    """Open the n sockets of ``endpoint`` (all or none; raises EndpointError).
+
+    ``faults`` (optional) injects faults in both directions of every socket, with delays in
+    simulated time at ``time_scale`` simulated seconds per wall second (see the module
+    docstring)."""
     loop = asyncio.get_running_loop()
     address = resolve(endpoint.host)
     loopback = ipaddress.IPv4Address(address).is_loopback
@@ -103,10 +178,10 @@ async def open_links(
         for i in range(n):
             port = endpoint.port_of(i)
             if endpoint.mode == "udpout":
-                link = UdpLink(i, "udpout", (address, port), on_data)
+                link = UdpLink(i, "udpout", (address, port), on_data, faults, time_scale)
                 local = ("127.0.0.1" if loopback else "0.0.0.0", 0)
             else:
-                link = UdpLink(i, "udpin", None, on_data)
+                link = UdpLink(i, "udpin", None, on_data, faults, time_scale)
                 local = (address, port)
             try:
                 transport, _ = await loop.create_datagram_endpoint(
@@ -125,6 +200,18 @@ async def open_links(
             link.close()
         raise
     return links
+
+
+def fault_report(links: list[UdpLink]) -> dict[str, dict[str, float]] | None:
+    """Fault counters over all links: ``from_vehicles`` (telemetry), ``to_vehicles``
+    (commands); None without fault injection."""
+    pairs = [c for c in (link.fault_counters() for link in links) if c is not None]
+    if not pairs:
+        return None
+    return {
+        "from_vehicles": total([out for out, _ in pairs]).to_document(),
+        "to_vehicles": total([inn for _, inn in pairs]).to_document(),
+    }
 
 
 def free_udp_port_base(n: int, host: str = "127.0.0.1", attempts: int = 50) -> int:

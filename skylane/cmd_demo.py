@@ -8,6 +8,7 @@ from typing import Any
 import click
 
 from skylane.cli import UserError
+from skylane.demo_faults import fault_config, fault_options
 
 
 @click.command(context_settings={"help_option_names": ["-h", "--help"]})
@@ -34,6 +35,7 @@ from skylane.cli import UserError
               help="Also fly a never-admitted rogue across the link from this time.")  # fmt: skip
 @click.option("--swap-at-s", type=float, default=None,
               help="Swap the protocol to v_hat = [15, 0, 0] at this simulated time.")  # fmt: skip
+@fault_options("Seed of the fault injection (default --seed).")
 def demo(
     minutes: float,
     speedup: float | None,
@@ -46,13 +48,30 @@ def demo(
     hosts: int,
     rogue_at_s: float | None,
     swap_at_s: float | None,
+    loss: float = 0.0,
+    delay_ms: float = 0.0,
+    jitter_ms: float = 0.0,
+    duplicate: float = 0.0,
+    reorder: float = 0.0,
+    fault_seed: int | None = None,
 ) -> None:
     """Fly the paper's experiment: groups of M fixed-wings admitted every T seconds into the
     link, through a ground station, a SITL and one executor per vehicle over Zenoh and
-    MAVLink; then write the report and plots into OUT."""
+    MAVLink; then write the report and plots into OUT.
+
+    Fault injection (--loss, --delay-ms, --jitter-ms, --duplicate, --reorder): a seeded model
+    of a bad radio link on the MAVLink path (both directions of every vehicle's UDP socket
+    in the SITL) and on the vehicle states each executor receives over Zenoh; delays are in
+    simulated time. E.g. ``skylane demo --loss 0.2 --jitter-ms 50``."""
     from protocols import load_link
     from skylane.demo import DEFAULT_LINK, DemoOptions, run
 
+    faults = fault_config(loss, delay_ms, jitter_ms, duplicate, reorder, fault_seed, seed)
+    if faults is not None and fast:
+        raise UserError(
+            "--loss, --delay-ms, --jitter-ms, --duplicate and --reorder act on the transports "
+            "(UDP and Zenoh); --fast has none"
+        )
     link_path = link_path or DEFAULT_LINK
     load_link(link_path)  # a bad file is one clear error before anything starts
     opts = DemoOptions(
@@ -67,6 +86,7 @@ def demo(
         link_path=link_path,
         rogue_at_s=rogue_at_s,
         swap_at_s=swap_at_s,
+        faults=faults,
     )
     try:
         report = _run_with_progress(opts, run)
@@ -86,9 +106,31 @@ def demo(
         f"max H {num('max_hamiltonian', '.3g')} (c* {report['c_star']:.4g}); "
         f"{len(report['violations'])} violations, {len(report['alerts'])} alerts"
     )
+    if report.get("faults"):
+        click.echo(fault_line(report["faults"]))
     click.echo(f"report: {out / 'report.md'}")
     if not ok:
         raise UserError(f"{len(report['violations'])} C1-C3 violations (see {out}/report.md)")
+
+
+def fault_line(f: dict[str, Any]) -> str:
+    """One line of what the fault injection did (see skylane.report)."""
+    parts = [f"faults ({f['config']}):"]
+    for name, c in (("MAVLink from vehicles", f.get("mavlink_from_vehicles")),
+                    ("MAVLink to vehicles", f.get("mavlink_to_vehicles")),
+                    ("Zenoh states", f.get("zenoh_states"))):  # fmt: skip
+        if c:
+            parts.append(
+                f"{name} {c['admitted']} in, {c['dropped']} dropped "
+                f"({100 * c['loss_fraction']:.1f}%), {c['duplicated']} duplicated, "
+                f"{c['reordered']} reordered, delay mean {c['delay_mean_ms']:.1f} "
+                f"max {c['delay_max_ms']:.1f} ms;"
+            )
+    parts.append(f"{f.get('stale_states', 0)} stale states dropped, "
+                 f"{f.get('held_steps', 0)} steps holding setpoints, "
+                 f"{f.get('stream_requests', 0)} stream re-requests; "
+                 f"{f.get('failsafes', 0)} failsafes")  # fmt: skip
+    return " ".join(parts)
 
 
 def _run_with_progress(opts: Any, run: Any) -> dict[str, Any]:

@@ -16,7 +16,16 @@ import click
 
 from ground.network import load_network_file, load_routes
 from ground.station import GroundStation, estimate_lambda_s
-from ground.zenoh_io import EndpointError, GroundNode, open_session, send_route, send_swap
+from ground.zenoh_io import (
+    EndpointError,
+    GroundNode,
+    ZenohConfigError,
+    file_endpoints,
+    load_config_file,
+    open_session,
+    send_route,
+    send_swap,
+)
 from protocols import Problem, ProtocolRejected, load_link
 from protocols.keys import load_private_key
 from protocols.signing import Signer
@@ -27,11 +36,24 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 RELOAD_POLL_S = 1.0
 
 
-def _session(listen: tuple[str, ...] = (), connect: tuple[str, ...] = ()) -> Any:
+def _session(
+    listen: tuple[str, ...] = (), connect: tuple[str, ...] = (), config_file: Path | None = None
+) -> Any:
     try:
-        return open_session(listen, connect)
-    except EndpointError as exc:
+        return open_session(listen, connect, config_file)
+    except (EndpointError, ZenohConfigError) as exc:
         raise UserError(str(exc)) from None
+
+
+def _zenoh_config_option(what: str) -> Any:
+    return click.option(
+        "--zenoh-config",
+        "zenoh_config",
+        type=click.Path(path_type=Path),
+        metavar="FILE",
+        help=f"Zenoh JSON5 config file (TLS, access control: docs/zenoh-security.md, "
+        f"`skylane ground zenoh-security`); {what} Multicast scouting stays off.",
+    )
 
 
 @click.group(
@@ -78,6 +100,10 @@ def _session(listen: tuple[str, ...] = (), connect: tuple[str, ...] = ()) -> Any
     help="Ed25519 private key (skylane keys new): sign every protocol published "
     "(skylane.signed/1, docs/signing.md). Vehicles run with --trust DIR holding its .pub.",
 )
+@_zenoh_config_option(
+    "its mode and endpoints apply unless --zenoh-listen / --zenoh-connect replace them "
+    f"(no default {DEFAULT_ENDPOINT} with a file)."
+)
 @click.option("--no-view", is_flag=True, help="No live terminal view; log lines only.")
 @click.option(
     "--lambda-trials",
@@ -101,6 +127,7 @@ def ground(
     zenoh_connect: tuple[str, ...],
     routes_path: Path | None,
     key_path: Path | None,
+    zenoh_config: Path | None,
     no_view: bool,
     lambda_trials: int,
     tick_s: float,
@@ -117,8 +144,17 @@ def ground(
     network = load_network_file(network_path)
     routes = load_routes(routes_path, network) if routes_path is not None else {}
     signer = Signer(load_private_key(key_path)) if key_path is not None else None
-    listen = zenoh_listen or (() if zenoh_connect else (DEFAULT_ENDPOINT,))
-    session = _session(listen, zenoh_connect)
+    if zenoh_config is None:
+        listen = zenoh_listen or (() if zenoh_connect else (DEFAULT_ENDPOINT,))
+        connect = zenoh_connect
+        session = _session(listen, connect)
+    else:
+        try:  # only to show the endpoints the file gives
+            f_listen, f_connect = file_endpoints(load_config_file(zenoh_config))
+        except ZenohConfigError as exc:
+            raise UserError(str(exc)) from None
+        listen, connect = zenoh_listen or tuple(f_listen), zenoh_connect or tuple(f_connect)
+        session = _session(zenoh_listen, zenoh_connect, zenoh_config)
     try:
         _run(
             network_path,
@@ -126,7 +162,7 @@ def ground(
             routes,
             session,
             listen,
-            zenoh_connect,
+            connect,
             not no_view,
             lambda_trials,
             tick_s,
@@ -240,8 +276,15 @@ def _refused(reply: dict[str, Any], source: str) -> ProtocolRejected:
     metavar="ENDPOINT",
     help=f"Where the running ground listens (repeatable). Default {DEFAULT_ENDPOINT}.",
 )
+@_zenoh_config_option("e.g. an operator's TLS client config.")
 @click.option("--timeout-s", default=5.0, show_default=True, help="How long to wait for it.")
-def swap(link_id: str, file: Path, zenoh_connect: tuple[str, ...], timeout_s: float) -> None:
+def swap(
+    link_id: str,
+    file: Path,
+    zenoh_connect: tuple[str, ...],
+    zenoh_config: Path | None,
+    timeout_s: float,
+) -> None:
     """Replace LINK's protocol with the link document in FILE, on the running ground.
 
     The ground publishes it with a version above the current one (raised if FILE's is not
@@ -250,7 +293,8 @@ def swap(link_id: str, file: Path, zenoh_connect: tuple[str, ...], timeout_s: fl
     link = load_link(file)
     if link.link_id != link_id:
         raise UserError(f"{file}: link: is {link.link_id!r}, not {link_id!r}")
-    session = _session(connect=zenoh_connect or (DEFAULT_ENDPOINT,))
+    default = () if zenoh_config is not None else (DEFAULT_ENDPOINT,)
+    session = _session(connect=zenoh_connect or default, config_file=zenoh_config)
     try:
         reply = send_swap(session, link.network, link_id, file.read_bytes(), timeout_s)
     finally:
@@ -275,14 +319,21 @@ def swap(link_id: str, file: Path, zenoh_connect: tuple[str, ...], timeout_s: fl
     metavar="ENDPOINT",
     help=f"Where the running ground listens (repeatable). Default {DEFAULT_ENDPOINT}.",
 )
+@_zenoh_config_option("e.g. an operator's TLS client config.")
 @click.option("--timeout-s", default=5.0, show_default=True, help="How long to wait for it.")
 def route(
-    vehicle: str, links: str, net: str, zenoh_connect: tuple[str, ...], timeout_s: float
+    vehicle: str,
+    links: str,
+    net: str,
+    zenoh_connect: tuple[str, ...],
+    zenoh_config: Path | None,
+    timeout_s: float,
 ) -> None:
     """Assign VEHICLE the route L1,L2,... on the running ground, which publishes it on
     skylane/<net>/route/VEHICLE. Each link must be in the `next` of the one before."""
     ids = [x.strip() for x in links.split(",") if x.strip()]
-    session = _session(connect=zenoh_connect or (DEFAULT_ENDPOINT,))
+    default = () if zenoh_config is not None else (DEFAULT_ENDPOINT,)
+    session = _session(connect=zenoh_connect or default, config_file=zenoh_config)
     try:
         reply = send_route(session, net, vehicle, ids, timeout_s)
     finally:
@@ -292,3 +343,104 @@ def route(
     if not reply.get("ok"):
         raise _refused(reply, f"route {vehicle}")
     click.echo(f"{vehicle}: route {','.join(ids)} published")
+
+
+def _endpoint_host(endpoint: str) -> str:
+    """``tls/HOST:PORT`` -> HOST (``[::1]`` -> ``::1``)."""
+    address = endpoint.split("/", 1)[-1].split("?", 1)[0].split("#", 1)[0]
+    host = address.rsplit(":", 1)[0] if ":" in address else address
+    return host.strip("[]")
+
+
+@ground.command("zenoh-security")
+@click.option(
+    "--out",
+    "out_dir",
+    required=True,
+    type=click.Path(file_okay=False, path_type=Path),
+    metavar="DIR",
+    help="Where to write the CA, the certificates and the configs.",
+)
+@click.option("--net", "net", required=True, help="Network name (the <net> of the keys).")
+@click.option(
+    "--listen",
+    "listen",
+    multiple=True,
+    default=("tls/0.0.0.0:7447",),
+    show_default=True,
+    metavar="ENDPOINT",
+    help="Where the ground listens (tls/...).",
+)
+@click.option(
+    "--connect",
+    "connect",
+    multiple=True,
+    required=True,
+    metavar="ENDPOINT",
+    help="Where vehicles reach the ground, e.g. tls/10.0.0.1:7447; its host goes "
+    "into the ground certificate's names.",
+)
+@click.option(
+    "--host",
+    "hosts",
+    multiple=True,
+    metavar="NAME|IP",
+    help="More DNS names or addresses for the ground certificate (repeatable).",
+)
+@click.option(
+    "--vehicle",
+    "vehicles",
+    multiple=True,
+    metavar="NAME",
+    help="A vehicle to make a certificate and config for (repeatable).",
+)
+@click.option(
+    "--operator",
+    "operators",
+    multiple=True,
+    metavar="NAME",
+    help="An operator (skylane ground swap/route) the ACL trusts like the ground (repeatable).",
+)
+@click.option(
+    "--days",
+    default=365.0,
+    show_default=True,
+    type=click.FloatRange(min=0.01),
+    help="Certificate validity, days.",
+)
+def zenoh_security(
+    out_dir: Path,
+    net: str,
+    listen: tuple[str, ...],
+    connect: tuple[str, ...],
+    hosts: tuple[str, ...],
+    vehicles: tuple[str, ...],
+    operators: tuple[str, ...],
+    days: float,
+) -> None:
+    """Write a CA, certificates and Zenoh configs for mutual TLS with an access-control list
+    under which only the ground (and --operator names) may publish protocols and routes.
+
+    Run `skylane ground --zenoh-config DIR/ground.json5 ...` and `skylane onboard
+    --zenoh-config DIR/<vehicle>.json5 ...`; docs/zenoh-security.md explains what the ACL
+    allows and its limits. Keep DIR/ca.key offline.
+    """
+    from skylane.zenoh_security import write_security_set
+
+    for ep in (*listen, *connect):
+        if not ep.startswith("tls/"):
+            raise UserError(f"{ep}: the secure configs use tls/HOST:PORT endpoints")
+    if (out_dir / "ca.pem").exists():
+        raise UserError(
+            f"{out_dir / 'ca.pem'} exists: choose an empty --out (a new CA would "
+            "invalidate every certificate signed by the old one)"
+        )
+    names = list(dict.fromkeys([*(_endpoint_host(e) for e in connect), *hosts]))
+    try:
+        made = write_security_set(out_dir, net, listen, connect, vehicles, names, operators, days)
+    except (ValueError, OSError) as exc:
+        raise UserError(str(exc)) from None
+    click.echo(f"CA: {made.ca} (its key {made.ca_key}: keep it offline)")
+    click.echo(f"ground: {made.ground_config} (certificate for {', '.join(names)})")
+    for name, (_files, path) in made.vehicles.items():
+        click.echo(f"{name}: {path}")

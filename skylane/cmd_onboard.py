@@ -33,9 +33,12 @@ _KEYS: dict[str, tuple[str, str]] = {
     "route": ("route", "route"),
     "zenoh-connect": ("zenoh_connect", "list"),
     "zenoh-listen": ("zenoh_listen", "list"),
+    "zenoh-config": ("zenoh_config", "str"),
     "no-zenoh": ("zenoh", "negbool"),
     "protocol": ("protocol_files", "list"),
     "trust": ("trust_dir", "str"),
+    "mavlink-key": ("mavlink_key", "str"),
+    "setup-signing": ("setup_signing", "bool"),
     "autopilot": ("autopilot", "kind"),
     "failsafe-action": ("failsafe_action", "action"),
     "exit-action": ("exit_action", "action"),
@@ -47,6 +50,14 @@ _KEYS: dict[str, tuple[str, str]] = {
     "lead": ("lead_s", "float"),
     "bank-max-deg": ("bank_max_deg", "float"),
 }
+# keys that set how the executor is clocked rather than a RunnerConfig field
+_CLOCK_KEYS = {"speedup", "clock"}
+
+
+def _toml_speedup(value: Any, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not value >= 1.0:
+        raise UserError(f"{where}speedup: must be a number >= 1, got {value!r}")
+    return float(value)
 
 
 def _from_toml(path: str) -> dict[str, Any]:
@@ -57,7 +68,7 @@ def _from_toml(path: str) -> dict[str, Any]:
         raise UserError(f"cannot read config {path}: {exc.strerror or exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise UserError(f"config {path} is not valid TOML: {exc}") from None
-    unknown = sorted(set(doc) - set(_KEYS) - {"config"})
+    unknown = sorted(set(doc) - set(_KEYS) - _CLOCK_KEYS - {"config"})
     if unknown:
         raise UserError(f"config {path}: unknown keys {unknown} (keys are the long flags)")
     return doc
@@ -121,6 +132,9 @@ def _convert(key: str, value: Any, where: str) -> Any:
 @click.option("--zenoh-connect", multiple=True, help="Zenoh endpoint to connect to, e.g. "
               "tcp/10.0.0.1:7447 (repeatable). Multicast scouting is off.")  # fmt: skip
 @click.option("--zenoh-listen", multiple=True, help="Zenoh endpoint to listen on (repeatable).")
+@click.option("--zenoh-config", help="Zenoh JSON5 config file, e.g. a TLS client of the ground "
+              "(skylane ground zenoh-security, docs/zenoh-security.md); --zenoh-connect and "
+              "--zenoh-listen replace its endpoints when given.")  # fmt: skip
 @click.option("--no-zenoh", is_flag=True, default=None, help="Run without Zenoh (protocols "
               "from --protocol files, no state published).")  # fmt: skip
 @click.option("--protocol", multiple=True, help="A protocol document file to load at start "
@@ -129,6 +143,12 @@ def _convert(key: str, value: Any, where: str) -> Any:
               "new). Only protocols signed by one of its keys are flown; a .pub removed stops "
               "being trusted at once. Without it, protocols are not verified (a warning says "
               "so).")  # fmt: skip
+@click.option("--mavlink-key", help="MAVLink 2 signing key file (skylane keys mavlink-new): "
+              "sign every frame sent to the autopilot and accept only frames correctly signed "
+              "with this key (unsigned, forged and replayed ones are dropped).")  # fmt: skip
+@click.option("--setup-signing", is_flag=True, default=None, help="Before flying, give the "
+              "autopilot the --mavlink-key with SETUP_SIGNING (ArduPilot refuses it while "
+              "armed). Use it on a trusted link, e.g. on the bench.")  # fmt: skip
 @click.option("--config", "config_path", help="TOML file whose keys are these long flags.")
 @click.option("--autopilot", type=click.Choice(KINDS), help="Override the autopilot detected "
               "from its HEARTBEAT.")  # fmt: skip
@@ -150,11 +170,20 @@ def _convert(key: str, value: Any, where: str) -> Any:
               "--connect-timeout-s.")  # fmt: skip
 @click.option("--lead", type=float, help="Setpoint lead time in seconds (default 1).")
 @click.option("--bank-max-deg", type=float, help="Fixed-wing bank limit, deg (default 45).")
-@click.option("--speedup", type=click.FloatRange(min=1.0), default=1.0, show_default=True,
-              help="For a SITL run faster than real time (ArduPilot --speedup N): the "
-              "executor's clock runs N times faster than the wall clock, so its timeouts, rates "
-              "and integrations keep their meaning in simulated seconds.")  # fmt: skip
-def onboard(config_path: str | None, speedup: float, **flags: Any) -> None:
+@click.option("--speedup", type=click.FloatRange(min=1.0), default=None,
+              help="(Default 1.) For a SITL run faster than real time (ArduPilot --speedup N, "
+              "PX4_SIM_SPEED_FACTOR N). With --clock wall the executor's clock runs N times "
+              "faster than the wall clock; with --clock autopilot N only bounds the measured "
+              "rate of the autopilot's time.")  # fmt: skip
+@click.option("--clock", "clock_kind", type=click.Choice(["wall", "autopilot"]), default=None,
+              help="The executor's time base (default wall). wall: Unix time (x --speedup); "
+              "for a real aircraft. autopilot (SITLs): the autopilot's time_boot_ms at its "
+              "measured rate, so a SITL slowed by a loaded host slows the executor with it "
+              "(timeouts, rates and integrations stay in the autopilot's seconds); a SITL that "
+              "stops fails safe after ~5 s of wall time (onboard/clock.py).")  # fmt: skip
+def onboard(
+    config_path: str | None, speedup: float | None, clock_kind: str | None, **flags: Any
+) -> None:
     """Fly the link protocols of a route through one autopilot (companion computer).
 
     Every option can also be set in the --config TOML file under its long-flag name
@@ -162,9 +191,16 @@ def onboard(config_path: str | None, speedup: float, **flags: Any) -> None:
     on the command line win. A bad config or an unreachable endpoint is one line, exit 2.
     """
     values: dict[str, Any] = {}
-    if config_path:
-        for key, value in _from_toml(config_path).items():
+    toml: dict[str, Any] = _from_toml(config_path) if config_path else {}
+    for key, value in toml.items():
+        if key not in _CLOCK_KEYS:
             values[_KEYS[key][0]] = _convert(key, value, f"config {config_path}: ")
+    if speedup is None:
+        speedup = _toml_speedup(toml.get("speedup", 1.0), f"config {config_path}: ")
+    if clock_kind is None:
+        clock_kind = toml.get("clock", "wall")
+        if clock_kind not in ("wall", "autopilot"):
+            raise UserError(f"config {config_path}: clock: must be 'wall' or 'autopilot'")
     for name, value in flags.items():
         key = name.replace("_", "-")
         if value is None or value == ():
@@ -176,7 +212,14 @@ def onboard(config_path: str | None, speedup: float, **flags: Any) -> None:
     from onboard.runner import RunnerConfig  # the executor and its deps only when running
 
     cfg = RunnerConfig(**values)
-    asyncio.run(_main(cfg, speedup))
+    if cfg.zenoh and cfg.zenoh_config is not None:
+        from onboard.zenoh_io import ZenohConfigError, make_config
+
+        try:  # a bad file is one line now, not after the autopilot's first HEARTBEAT
+            make_config(cfg.zenoh_connect, cfg.zenoh_listen, cfg.zenoh_config)
+        except ZenohConfigError as exc:
+            raise UserError(str(exc)) from None
+    asyncio.run(_main(cfg, speedup, clock_kind))
 
 
 def scaled_clock(speedup: float) -> Callable[[], float]:
@@ -185,15 +228,30 @@ def scaled_clock(speedup: float) -> Callable[[], float]:
     return lambda: t0 + speedup * (time.time() - t0)
 
 
-async def _main(cfg: Any, speedup: float = 1.0) -> None:
+def autopilot_clock(speedup: float, rate_hz: float) -> tuple[Any, Callable[[], float]]:
+    """An :class:`onboard.clock.AutopilotClock` anchored at Unix time now, whose measured
+    rate is bounded by ``speedup`` (the SITL's nominal speed-up) and which extrapolates over
+    at most 1.25 timer periods (``rate_hz``) per reading, and the callable reading it."""
+    from onboard.clock import AutopilotClock, ClockConfig
+
+    config = ClockConfig(max_rate=speedup, max_gap_wall_s=1.25 / rate_hz)
+    ap_clock = AutopilotClock(time.time(), time.monotonic(), config)
+    return ap_clock, lambda: ap_clock.now(time.monotonic())
+
+
+async def _main(cfg: Any, speedup: float = 1.0, clock_kind: str = "wall") -> None:
     from onboard.runner import start
 
-    clock = time.time if speedup == 1.0 else scaled_clock(speedup)
+    ap_clock = None
+    if clock_kind == "autopilot":
+        ap_clock, clock = autopilot_clock(speedup, cfg.rate_hz)
+    else:
+        clock = time.time if speedup == 1.0 else scaled_clock(speedup)
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         with contextlib.suppress(NotImplementedError, RuntimeError):
             loop.add_signal_handler(sig, stop.set)
     async with contextlib.AsyncExitStack() as stack:
-        runner = await start(cfg, stack, clock=clock)
+        runner = await start(cfg, stack, clock=clock, autopilot_clock=ap_clock)
         await runner.run(stop)

@@ -12,6 +12,7 @@ from typing import Any
 
 import click
 
+from protocols.mavlink_signing import load_mavlink_key
 from sitl.autopilot import AutopilotConfig
 from sitl.flavours import Flavour, flavour_for
 from sitl.mavlink_io import Geodesy
@@ -27,6 +28,7 @@ from sitl.server import (
     serve,
 )
 from skylane.cli import UserError
+from skylane.demo_faults import fault_config, fault_options
 
 DEFAULT_HOME = "40.4144,-86.9290,180"  # Purdue University Airport (KLAF), m AMSL
 SPAWN_KEYS = {
@@ -281,6 +283,16 @@ def load_spawn(path: Path) -> list[Any]:
     show_default=True,
     help="Seconds after boot before arming is allowed (real ArduPlane ~20 s).",
 )
+@click.option(
+    "--mavlink-key",
+    "mavlink_key_file",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="MAVLink 2 signing key file (skylane keys mavlink-new): every vehicle signs what it "
+    "sends and drops unsigned, badly signed and replayed frames. Without it, signing starts "
+    "when a client sends SETUP_SIGNING.",
+)
+@fault_options("Seed of the fault injection (default --seed).")
 def sitl(
     vehicles: int | None,
     autopilot: str,
@@ -294,11 +306,20 @@ def sitl(
     adsb: bool,
     obstacles: bool,
     prearm_delay: float,
+    mavlink_key_file: Path | None = None,
+    loss: float = 0.0,
+    delay_ms: float = 0.0,
+    jitter_ms: float = 0.0,
+    duplicate: float = 0.0,
+    reorder: float = 0.0,
+    fault_seed: int | None = None,
 ) -> None:
     """Kinematic SITL: MAVSDK, pymavlink and MAVProxy connect to it as to ArduPilot or PX4.
 
     Prints one line per vehicle endpoint, runs until SIGINT or SIGTERM, then closes its
-    sockets and tlogs.
+    sockets and tlogs. With ``--loss``, ``--delay-ms``, ``--jitter-ms``, ``--duplicate`` or
+    ``--reorder`` every datagram in both directions goes through a seeded fault model
+    (protocols.faults); the counters are printed on the way out.
     """
     try:
         if not (math.isfinite(speedup) and 0 < speedup <= 1000):
@@ -320,8 +341,15 @@ def sitl(
             OBSTACLE_DEFAULT if obstacles else OBSTACLES_OFF,
         )
         endpoint = parse_endpoint(mavlink_url, len(specs))
+        faults = fault_config(loss, delay_ms, jitter_ms, duplicate, reorder, fault_seed, seed)
+        key = load_mavlink_key(mavlink_key_file) if mavlink_key_file is not None else None
         config = SitlConfig(
-            geo, specs, seed=seed, autopilot=AutopilotConfig(prearm_delay_s=prearm_delay)
+            geo,
+            specs,
+            seed=seed,
+            autopilot=AutopilotConfig(prearm_delay_s=prearm_delay),
+            faults=faults,
+            mavlink_key=key,
         )
         core = Sitl(config, tlog_dir=tlog)
         asyncio.run(_run(core, endpoint, speedup))
@@ -341,7 +369,11 @@ async def _run(core: Sitl, endpoint: Any, speedup: float) -> None:
         sys.stdout.flush()
 
     try:
-        await serve(core, endpoint, speedup, stop, ready)
+        if core.config.faults is not None:
+            click.echo(f"fault injection: {core.config.faults.describe()}")
+        stats = await serve(core, endpoint, speedup, stop, ready)
+        if stats.faults is not None:
+            click.echo(f"fault counters: {json.dumps(stats.faults)}")
     finally:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from protocols.faults import FaultConfig
 from skylane.demo_plan import Plan, make_plan
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -54,6 +55,7 @@ class DemoOptions:
     swap_at_s: float | None = None
     swap_v_hat_mps: tuple[float, float, float] = (15.0, 0.0, 0.0)
     plots: bool = True
+    faults: FaultConfig | None = None  # --loss, --jitter-ms, ...: see skylane.demo_faults
 
 
 @dataclass
@@ -91,6 +93,7 @@ def build_plan(opts: DemoOptions, mode: str) -> Plan:
         rogue_at_s=opts.rogue_at_s,
         swap_at_s=opts.swap_at_s,
         swap_v_hat_mps=opts.swap_v_hat_mps,
+        faults=opts.faults,
     )
     if mode == "fast":
         return plan

@@ -28,16 +28,18 @@ from typing import Any
 
 import numpy as np
 
+from onboard.adapters import STREAMS, stream_requests
 from onboard.executor import Phase
 from onboard.guidance import GuidanceConfig, entering_acceleration, own_in_link
 from onboard.runner import Runner, RunnerConfig, start
 from onboard.zenoh_io import ZenohIO
-from protocols import Link
+from protocols import Link, topics
 from skylane.demo_clock import SharedClock
 from skylane.demo_plan import Plan, VehiclePlan
 
 log = logging.getLogger("skylane.demo.exec")
 POLL_WALL_S = 0.02
+STREAM_CHECK_S = 1.0  # simulated s between checks of the position stream's rate
 
 
 def predict_entry(
@@ -118,6 +120,10 @@ class VehicleRecord:
     latency_ms: float | None = None
     error: str = ""
     neighbour_sources: dict[str, int] = field(default_factory=dict)  # most seen at once
+    zenoh_faults: dict[str, float] | None = None  # what the fault injection did to its states
+    stale_states: int = 0  # received states dropped as duplicate or out of order
+    stream_requests: int = 0  # times the telemetry streams had to be asked for again
+    held_steps: int = 0  # executor steps that held the last setpoints (own telemetry late)
 
 
 class Host:
@@ -137,8 +143,18 @@ class Host:
 
     def caught_up_s(self) -> float:
         """Simulated time up to which every running executor has taken in its telemetry
-        (what this process beats: a starved event loop holds the SITL back)."""
+        (what this process beats: a starved event loop holds the SITL back).
+
+        On a lossy link (``--loss``) the telemetry the beat waits for may never come (the
+        SITL would wait for ever), and taking in datagrams is cheap while the steps are not:
+        there it is the time of each executor's last step (one runs at least every 0.1
+        simulated s, telemetry or not), so a process too starved to step holds the SITL
+        back before an executor's watchdog (1 s without a step) can fire.
+        """
         now = self.sim_s()
+        if self.plan.faults is not None:
+            ticks = [r.last_tick_s for r in self.active.values() if r.last_tick_s > 0]
+            return min([now, *(t - self.plan.epoch_unix_s for t in ticks)])
         times = [
             r.mav.store.telemetry.t_s - self.plan.epoch_unix_s
             for r in self.active.values()
@@ -181,6 +197,7 @@ class Host:
                 self.active[v.vehicle] = runner
                 tg.create_task(runner.run(stop))  # flying (and ticking) from now on
                 tg.create_task(self._watch(runner, stop))
+                tg.create_task(self._streams(runner, stop))
                 runners.append(runner)
             if len(runners) == len(members):
                 tg.create_task(self._admit(runners, members))
@@ -194,14 +211,26 @@ class Host:
             network=self.plan.network,
             zenoh_connect=(self.plan.zenoh_endpoint,),
             route=(self.plan.link_id,),  # as `skylane onboard --route L1`; the ground's agrees
+            # the runner's step timer and position-step throttle run on the wall clock: at
+            # the speed-up, so that they are 10 Hz and 50 Hz of simulated time (a lost
+            # position is then noticed 0.1 simulated s later, not 0.1 x speed-up)
+            rate_hz=10.0 * self.plan.speedup,
+            max_rate_hz=50.0 * self.plan.speedup,
         )
         rec.started_wall_s = time.monotonic()
         # onboard.runner.start, with the Zenoh session opened off the event loop: a peer's
         # zenoh.open blocks for its scouting delay (0.5 s), which would starve the other
         # executors of this process of their telemetry for that long
         runner = await start(replace(cfg, zenoh=False), stack, clock=self.clock.now_unix_s)
+        # the watchdog on the shared simulated clock: the world waits for the slowest process,
+        # so a host starved by a loaded machine is not an executor whose loop froze
+        runner.watchdog_clock = self.clock.now_unix_s
         zio = ZenohIO(
-            cfg.network, cfg.vehicle, connect=cfg.zenoh_connect, clock=self.clock.now_unix_s
+            cfg.network,
+            cfg.vehicle,
+            connect=cfg.zenoh_connect,
+            clock=self.clock.now_unix_s,
+            faults=self.plan.fault_config,
         )
         runner.zio = await asyncio.to_thread(stack.enter_context, zio)
         rec.joined_wall_s = time.monotonic()
@@ -217,6 +246,32 @@ class Host:
         if hasattr(runner.state, "admission_asked_s"):
             runner.state = replace(runner.state, admission_asked_s=self.clock.now_unix_s())
         return runner
+
+    async def _streams(self, runner: Runner, stop: asyncio.Event) -> None:
+        """Ask for the telemetry streams again while the position stream is slow.
+
+        ``onboard.runner.start`` sends each SET_MESSAGE_INTERVAL once; on a lossy link
+        (``--loss 0.2``) one in five is lost and GLOBAL_POSITION_INT stays at the
+        autopilot's default ~1 Hz, which trips the 0.5 s stale-telemetry failsafe as soon
+        as the vehicle flies. Re-sent (idempotent) every STREAM_CHECK_S while fewer than
+        half the asked-for positions arrive.
+        """
+        wanted_hz = dict(STREAMS)[33]  # GLOBAL_POSITION_INT
+        store = runner.mav.store
+        t0, n0 = self.sim_s(), store.position_count
+        while not stop.is_set() and not self.stop.is_set():
+            await asyncio.sleep(POLL_WALL_S * 10)
+            now = self.sim_s()
+            if now - t0 < STREAM_CHECK_S:
+                continue
+            rate_hz = (store.position_count - n0) / (now - t0)
+            if rate_hz < 0.5 * wanted_hz:
+                log.info("%s: position stream at %.1f Hz: asking for the streams again",
+                         runner.cfg.vehicle, rate_hz)  # fmt: skip
+                for request in stream_requests():
+                    runner.mav.send_command(request)
+                self.records[runner.cfg.vehicle].stream_requests += 1
+            t0, n0 = now, store.position_count
 
     async def _watch(self, runner: Runner, stop: asyncio.Event) -> None:
         """Record phases and the late-joiner latency; stop the executor after its exit."""
@@ -243,13 +298,22 @@ class Host:
                 last = st.phase
                 rec.phases.append((round(now, 3), str(st.phase)))
                 if st.phase is Phase.FAILSAFE:
-                    rec.failsafe = f"{st.failsafe_kind}: {st.failsafe_reason}"
+                    rec.failsafe = (
+                        f"{st.failsafe_kind}: {st.failsafe_reason}"
+                        if st.failsafe_kind
+                        else "runner: handed back by the runner (watchdog or shutdown)"
+                    )
             if st.phase is Phase.EXITED:
                 done_s = done_s if done_s is not None else now
                 if now - done_s >= 2.0:  # its EXITED state has been published by then
                     stop.set()
             await asyncio.sleep(POLL_WALL_S)
         self.active.pop(runner.cfg.vehicle, None)
+        if runner.zio is not None:
+            counters = runner.zio.fault_counters()
+            rec.zenoh_faults = None if counters is None else counters.to_document()
+            rec.stale_states = runner.zio.stale_states
+        rec.held_steps = getattr(runner.state, "held_steps", 0)
         if runner.latencies_s:
             rec.latency_ms = 1e3 * float(np.median(np.array(runner.latencies_s)))
 
@@ -310,7 +374,7 @@ class Host:
     async def _ask(self, link_id: str, request: dict[str, Any]) -> dict[str, Any] | None:
         from ground.zenoh_io import query_json
 
-        key = f"skylane/{self.plan.network}/admission/{link_id}"
+        key = topics.admission_key(self.plan.network, link_id)
         payload = json.dumps(request).encode()
         replies = await asyncio.to_thread(query_json, self.session, key, payload, 5.0)
         return replies[0][1] if replies else None

@@ -20,6 +20,7 @@ from pathlib import Path
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from ground.zenoh_io import open_session
+from protocols import topics
 from protocols.wire import VehicleState
 from skylane.demo_clock import SharedClock
 from skylane.demo_plan import Plan
@@ -49,7 +50,7 @@ def rogue_main(run_dir: Path) -> None:
     mav = mavlink.MAVLink(None, srcSystem=250, srcComponent=190)
     mav.robust_parsing = True
     session = open_session(connect=[plan.zenoh_endpoint])
-    pub = session.declare_publisher(f"skylane/{plan.network}/vehicle/{rogue.vehicle}/state")
+    pub = session.declare_publisher(topics.state_key(plan.network, rogue.vehicle))
     (run_dir / "ready.rogue").write_text(str(time.time()))
     peer = autopilot
     next_hb = 0.0

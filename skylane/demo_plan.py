@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from protocols import Link, parse_link
+from protocols.faults import FaultConfig
 from protocols.frames import link_to_geodetic
 
 SITL_BELOW_LINK_M = 100.0  # SITL home (its flat ground) this far below the link origin
@@ -91,6 +92,9 @@ class Plan:
     approach_m: float = 100.0
     park_after_m: float = 10.0
     extra: dict[str, Any] = field(default_factory=dict)
+    #: fault injection (protocols.faults.FaultConfig fields) on the MAVLink path (the SITL's
+    #: UDP edge, both directions) and on the executors' received Zenoh states; None: none
+    faults: dict[str, Any] | None = None
 
     # -- derived --------------------------------------------------------------------------
     @cached_property
@@ -126,6 +130,10 @@ class Plan:
             "version": int(self.link_doc["version"]) + 1,
             "v_hat_mps": list(self.swap.v_hat_mps),
         }
+
+    @property
+    def fault_config(self) -> FaultConfig | None:
+        return None if self.faults is None else FaultConfig(**self.faults)
 
     def link_at(self, sim_s: float) -> Link:
         """The protocol in force at ``sim_s`` (after the swap, the swapped one)."""
@@ -197,6 +205,7 @@ def make_plan(
     approach_m: float = 100.0,
     first_s: float = 4.0,
     start_lead_s: float = 6.0,
+    faults: FaultConfig | None = None,
 ) -> Plan:
     """The paper's experiment for ``duration_s``: one group of ``per_period`` every
     ``period_s``, the first appearing at ``first_s`` (its slot about approach / |v_hat| later).
@@ -252,4 +261,5 @@ def make_plan(
         swap=swap,
         hosts=hosts,
         approach_m=approach_m,
+        faults=None if faults is None or not faults.active else asdict(faults),
     )

@@ -22,6 +22,7 @@ from functools import partial
 from pathlib import Path
 from typing import Any
 
+from protocols import topics
 from skylane.demo_clock import SharedClock
 from skylane.demo_plan import Plan
 
@@ -124,6 +125,7 @@ def world_main(run_dir: Path, names: list[str]) -> None:
         "frames_out": sitl.frames_out,
         "datagrams_in": sitl.datagrams_in,
         "paced_wall_s": paced[0],
+        "faults": stats.faults,
     }
     _write(run_dir / "world.json", doc)
 
@@ -146,9 +148,11 @@ async def _serve_paced(
     """
     from sitl.clock import RealtimeClock
     from sitl.server import ServeStats
-    from sitl.udp_io import open_links
+    from sitl.udp_io import fault_report, open_links
 
-    links = await open_links(endpoint, sitl.n, sitl.receive)
+    links = await open_links(
+        endpoint, sitl.n, sitl.receive, faults=sitl.config.faults, time_scale=speedup
+    )
     sitl.sink = lambda i, data: links[i].send(data)
     stats = ServeStats()
     rt = RealtimeClock(speedup, start_s=sitl.time_s)
@@ -176,6 +180,7 @@ async def _serve_paced(
             else:
                 await asyncio.sleep(0)
     finally:
+        stats.faults = fault_report(links)
         for link in links:
             link.close()
         sitl.close()
@@ -228,7 +233,7 @@ def ground_main(run_dir: Path) -> None:
     session = open_session(listen=[plan.zenoh_endpoint])
     try:
         with GroundNode(station, session) as node:
-            sub = session.declare_subscriber(f"skylane/{plan.network}/alert/**", on_alert)
+            sub = session.declare_subscriber(topics.alerts_selector(plan.network), on_alert)
             _ready(run_dir, "ground")
             next_s = 0.0
             slot = beat_slot("ground", plan)

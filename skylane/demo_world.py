@@ -63,6 +63,7 @@ def sitl_config(plan: Plan) -> SitlConfig:
         seed=plan.seed,
         autopilot=AutopilotConfig(prearm_delay_s=0.0),
         start_unix_s=plan.epoch_unix_s,
+        faults=plan.fault_config,
     )
 
 

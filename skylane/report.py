@@ -119,6 +119,8 @@ def summarise(plan: Plan, results: dict[str, Any]) -> dict[str, Any]:
         "sitl": stats,
         "startup_wall_s": results.get("startup_wall_s"),
     }
+    if plan.faults is not None:
+        report["faults"] = _fault_summary(plan, stats, vehicles, failsafes)
     if plan.rogue is not None:
         t_in = world.get("rogue_entered_s")
         rogue_alerts = [
@@ -135,6 +137,41 @@ def summarise(plan: Plan, results: dict[str, Any]) -> dict[str, Any]:
     if plan.swap is not None:
         report["swap"] = _swap_summary(plan, world, results.get("swap_reply"))
     return report
+
+
+def _fault_summary(
+    plan: Plan, stats: dict[str, Any], vehicles: dict[str, Any], failsafes: dict[str, str]
+) -> dict[str, Any]:
+    """What the fault injection did: MAVLink counters (the SITL's UDP edge) and Zenoh ones
+    (summed over the executors' received states)."""
+    cfg = plan.fault_config
+    mav = stats.get("faults") or {}
+    zenoh: dict[str, float] = {}
+    for v in vehicles.values():
+        for key, value in (v.get("zenoh_faults") or {}).items():
+            zenoh[key] = zenoh.get(key, 0) + value
+    if zenoh:  # the ratios do not add up: recompute them from the sums
+        n = max(zenoh["delivered"], 1)
+        zenoh["loss_fraction"] = round(zenoh["dropped"] / max(zenoh["admitted"], 1), 5)
+        zenoh["delay_mean_ms"] = round(
+            sum((v.get("zenoh_faults") or {}).get("delay_mean_ms", 0.0)
+                * (v.get("zenoh_faults") or {}).get("delivered", 0) for v in vehicles.values())
+            / n, 3,
+        )  # fmt: skip
+        zenoh["delay_max_ms"] = max(
+            (v.get("zenoh_faults") or {}).get("delay_max_ms", 0.0) for v in vehicles.values()
+        )
+    return {
+        "config": cfg.describe() if cfg is not None else "none",
+        "settings": plan.faults,
+        "mavlink_from_vehicles": mav.get("from_vehicles"),
+        "mavlink_to_vehicles": mav.get("to_vehicles"),
+        "zenoh_states": zenoh or None,
+        "stale_states": sum(int(v.get("stale_states") or 0) for v in vehicles.values()),
+        "failsafes": len(failsafes),
+        "held_steps": sum(int(v.get("held_steps") or 0) for v in vehicles.values()),
+        "stream_requests": sum(int(v.get("stream_requests") or 0) for v in vehicles.values()),
+    }
 
 
 def _swap_summary(plan: Plan, world: dict[str, Any], reply: Any) -> dict[str, Any]:
@@ -316,6 +353,27 @@ def markdown(r: dict[str, Any], figures: list[str]) -> str:
             f"of {s['target_speed_mps']:g}.",
             "",
         ]
+    if r.get("faults"):
+        f = r["faults"]
+        lines += [f"Fault injection: {f['config']} on the MAVLink path (the SITL's UDP edge, "
+                  "both directions) and on the vehicle states the executors receive over Zenoh.",
+                  "", "| path | packets | dropped | duplicated | reordered | delay mean / max "
+                  "[ms] |", "|---|---|---|---|---|---|"]  # fmt: skip
+        for name, key in (("MAVLink from vehicles", "mavlink_from_vehicles"),
+                          ("MAVLink to vehicles", "mavlink_to_vehicles"),
+                          ("Zenoh states", "zenoh_states")):  # fmt: skip
+            c = f.get(key)
+            if c:
+                lines.append(
+                    f"| {name} | {c['admitted']} | {c['dropped']} "
+                    f"({100 * c['loss_fraction']:.1f}%) | {c['duplicated']} | {c['reordered']} "
+                    f"| {c['delay_mean_ms']:.1f} / {c['delay_max_ms']:.1f} |"
+                )
+        lines += ["", f"States dropped by the executors as duplicate or out of order: "
+                  f"{f['stale_states']}; executor steps holding their last setpoints (own "
+                  f"telemetry late): {f.get('held_steps', 0)}; telemetry streams asked for "
+                  f"again: {f.get('stream_requests', 0)}; failsafes: {f['failsafes']}.",
+                  ""]  # fmt: skip
     for v in r["violations"][:20]:
         lines.append(f"- violation {v['kind']} {v['vehicle']} at {v['t_s']} s: {v['value']} "
                      f"(limit {v['limit']}, {v['source']})")  # fmt: skip

@@ -10,19 +10,18 @@ import pytest
 from ground_testkit import EXAMPLES
 from numpy.testing import assert_allclose
 
-from ground import keys
 from ground.broadcaster import Broadcaster, protocol_bytes
 from ground.malfunction import MalfunctionCriterion, MotionTrack
 from ground.network import load_network_file, load_routes, parse_routes
 from ground.station import GroundStation
-from protocols import ProtocolRejected, link_to_document, parse_link, parse_network
+from protocols import ProtocolRejected, link_to_document, parse_link, parse_network, topics
 
 
 def test_protocol_bytes_round_trip_and_cover_every_link(demo_network) -> None:
     b = Broadcaster(demo_network)
     pubs = b.protocol_publications()
     assert [k for k, _ in pubs] == [
-        keys.protocol_key(demo_network.name, lid) for lid in demo_network.links
+        topics.protocol_key(demo_network.name, lid) for lid in demo_network.links
     ]
     for (_, payload), link in zip(pubs, demo_network.links.values(), strict=True):
         back = parse_link(json.loads(payload))
@@ -84,7 +83,7 @@ def test_routes_are_checked_against_the_junctions(demo_network, tmp_path) -> Non
     routes = parse_routes({"u1": ["F1", "T1", "T2"]}, demo_network)
     b = Broadcaster(demo_network, routes)
     ((key, payload),) = b.route_publications()
-    assert key == keys.route_key(demo_network.name, "u1")
+    assert key == topics.route_key(demo_network.name, "u1")
     assert json.loads(payload)["links"] == ["F1", "T1", "T2"]
     with pytest.raises(ProtocolRejected) as err:
         parse_routes({"u1": ["F1", "T2"], "u2": ["XX"], "u3": []}, demo_network, "r.json")

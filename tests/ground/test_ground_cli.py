@@ -110,8 +110,8 @@ def test_help_explains_every_option() -> None:
 
 
 def test_the_real_process_serves_reloads_and_stops_on_sigterm(tmp_path: Path) -> None:
-    from ground import keys
     from ground.zenoh_io import open_session, query_json
+    from protocols import topics
 
     network = tmp_path / "link.json"
     doc = paper_doc()
@@ -140,7 +140,7 @@ def test_the_real_process_serves_reloads_and_stops_on_sigterm(tmp_path: Path) ->
         stderr=subprocess.PIPE,
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
-    selector = keys.protocols_selector(doc["network"])
+    selector = topics.protocols_selector(doc["network"])
     try:
         session = open_session(connect=[ep])
         try:
@@ -150,7 +150,7 @@ def test_the_real_process_serves_reloads_and_stops_on_sigterm(tmp_path: Path) ->
                 got = query_json(session, selector, timeout_s=0.5)
             assert [(d["link"], d["version"]) for _, d in got] == [("L1", 1)], proc.poll()
             ((_, route),) = query_json(
-                session, keys.route_key(doc["network"], "uav1"), timeout_s=1.0
+                session, topics.route_key(doc["network"], "uav1"), timeout_s=1.0
             )
             assert route["links"] == ["L1"]
             # the operator edits the file: a new version goes out (mtime poll, or SIGHUP)

@@ -11,9 +11,8 @@ import numpy as np
 import pytest
 from ground_testkit import state_of
 
-from ground import keys
 from ground.zenoh_io import query_json, send_route, send_swap
-from protocols import parse_link
+from protocols import parse_link, topics
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -29,12 +28,12 @@ def wait_for(condition, timeout_s: float) -> bool:  # type: ignore[no-untyped-de
 
 def test_late_joiner_gets_every_protocol_within_1s(running_ground, client) -> None:
     net = running_ground.station.name
-    replies = query_json(client, keys.protocols_selector(net), timeout_s=1.0)
+    replies = query_json(client, topics.protocols_selector(net), timeout_s=1.0)
     got = {parse_link(doc).link_id: parse_link(doc) for _, doc in replies}
     expected = running_ground.station.broadcaster.links
     assert set(got) == set(expected)
     assert all(got[lid].version == expected[lid].version for lid in expected)
-    assert {k for k, _ in replies} == {keys.protocol_key(net, lid) for lid in expected}
+    assert {k for k, _ in replies} == {topics.protocol_key(net, lid) for lid in expected}
 
 
 def test_swap_publishes_a_higher_version(running_ground, client) -> None:
@@ -49,14 +48,14 @@ def test_swap_publishes_a_higher_version(running_ground, client) -> None:
 
     doc = dict(current.document)
     doc["v_hat_mps"] = [15, 0, 0]
-    with client.declare_subscriber(keys.protocol_key(net, "T1"), on_sample):
+    with client.declare_subscriber(topics.protocol_key(net, "T1"), on_sample):
         reply = send_swap(client, net, "T1", json.dumps(doc).encode(), timeout_s=5.0)
         assert reply is not None and reply["ok"], reply
         assert reply["version"] > current.version
         assert wait_for(lambda: bool(seen), 2.0)
     assert seen[-1]["version"] == reply["version"] and seen[-1]["v_hat_mps"] == [15, 0, 0]
     # a late joiner now gets the new version
-    ((_, latest),) = query_json(client, keys.protocol_key(net, "T1"), timeout_s=1.0)
+    ((_, latest),) = query_json(client, topics.protocol_key(net, "T1"), timeout_s=1.0)
     assert latest["version"] == reply["version"]
 
 
@@ -75,12 +74,12 @@ def test_rogue_state_raises_a_rogue_alert_within_2s(running_ground, client) -> N
     link = running_ground.station.broadcaster.links["T1"]
     alerts: list[dict] = []
     with client.declare_subscriber(
-        keys.alert_key(net, "rogue", "intruder"),
+        topics.alert_key(net, "rogue", "intruder"),
         lambda s: alerts.append(json.loads(s.payload.to_bytes())),
     ):
         for seq in range(30):
             state = state_of(link, "intruder", [300.0, 0.0, 0.0], link.v_hat_mps, time.time(), seq)
-            client.put(keys.state_key(net, "intruder"), state.encode())
+            client.put(topics.state_key(net, "intruder"), state.encode())
             if wait_for(lambda: bool(alerts), 0.1):
                 break
         assert wait_for(lambda: bool(alerts), 2.0)
@@ -92,14 +91,14 @@ def test_admitted_vehicle_is_not_rogue(running_ground, client) -> None:
     link = running_ground.station.broadcaster.links["F1"]
     request = {"vehicle": "good", "q_m": [[0.0, 0.0, 0.0]], "p_mps": [list(link.v_hat_mps)]}
     ((_, decision),) = query_json(
-        client, keys.admission_key(net, "F1"), json.dumps(request).encode(), timeout_s=2.0
+        client, topics.admission_key(net, "F1"), json.dumps(request).encode(), timeout_s=2.0
     )
     assert decision["granted"] is True and decision["reason"]
     assert decision["slot_unix_s"] <= time.time() + 1e-6
     for seq in range(5):
         q = np.array([1.0 + seq, 0.0, 0.0])
         state = state_of(link, "good", q, link.v_hat_mps, time.time(), seq)
-        client.put(keys.state_key(net, "good"), state.encode())
+        client.put(topics.state_key(net, "good"), state.encode())
     assert wait_for(
         lambda: any(
             v.vehicle == "good" and v.link == "F1" and v.authorised
@@ -114,7 +113,7 @@ def test_route_command_publishes_the_route(running_ground, client) -> None:
     net = running_ground.station.name
     got: list[dict] = []
     with client.declare_subscriber(
-        keys.route_key(net, "uav7"), lambda s: got.append(json.loads(s.payload.to_bytes()))
+        topics.route_key(net, "uav7"), lambda s: got.append(json.loads(s.payload.to_bytes()))
     ):
         reply = send_route(client, net, "uav7", ["F1", "T1"], timeout_s=5.0)
         assert reply is not None and reply["ok"]
@@ -122,5 +121,5 @@ def test_route_command_publishes_the_route(running_ground, client) -> None:
     assert got[-1]["links"] == ["F1", "T1"] and got[-1]["schema"] == "skylane.route/1"
     bad = send_route(client, net, "uav7", ["T1", "F1"], timeout_s=5.0)
     assert bad is not None and not bad["ok"] and bad["problems"]
-    ((_, late),) = query_json(client, keys.route_key(net, "uav7"), timeout_s=1.0)
+    ((_, late),) = query_json(client, topics.route_key(net, "uav7"), timeout_s=1.0)
     assert late["links"] == ["F1", "T1"]

@@ -62,6 +62,7 @@ def test_arduplane_sends_speed_altitude_heading_with_lateral_accel() -> None:
     }
     assert by_cmd[MAV_CMD_GUIDED_CHANGE_SPEED].param2 == pytest.approx(12.0)
     assert by_cmd[MAV_CMD_GUIDED_CHANGE_ALTITUDE].z == pytest.approx(230.5)
+    assert by_cmd[MAV_CMD_GUIDED_CHANGE_ALTITUDE].param3 == 0.0  # fastest: TECS holds it
     heading = by_cmd[MAV_CMD_GUIDED_CHANGE_HEADING]
     assert heading.param2 == pytest.approx(84.8)
     assert heading.param3 == pytest.approx(12.0 * 0.05)  # a_lat = v |turn rate|
@@ -179,3 +180,41 @@ def test_envelope_from_params() -> None:
 def test_stream_requests_ask_for_position_at_20_hz() -> None:
     reqs = {int(c.params[0]): c.params[1] for c in stream_requests()}
     assert reqs[33] == pytest.approx(50_000.0)  # GLOBAL_POSITION_INT interval in us
+
+
+def test_px4_streams_the_executor_never_reads_are_turned_off() -> None:
+    from onboard.adapters import PX4_UNUSED_STREAMS
+
+    for kind in AutopilotKind:
+        reqs = {int(c.params[0]): c.params[1] for c in stream_requests(kind)}
+        assert reqs[33] == pytest.approx(1e6 / 20.0)  # position always asked for
+        off = {m for m, interval in reqs.items() if interval == -1.0}
+        px4 = kind in (AutopilotKind.PX4_MC, AutopilotKind.PX4_FW)
+        assert off == (set(PX4_UNUSED_STREAMS) if px4 else set())
+        assert not off & {33, 30, 74, 1, 246, 11037}  # nothing the decoder reads
+
+
+def test_the_head_wind_is_low_passed_before_it_reaches_the_airspeed_command() -> None:
+    """Airspeed - ground speed alternating +-1 m/s about a 2 m/s head wind (the aircraft
+    pitching): the commanded airspeed stays near ground-speed target + 2 instead of
+    swinging with it; a steady 2 m/s is followed exactly (closed form of the filter)."""
+    adapter = Adapter(AutopilotKind.ARDUPLANE, SpeedEnvelope(10.0, 30.0))
+    memo = AdapterMemo()
+    commanded = []
+    for k in range(200):  # 10 Hz for 20 s
+        g = Guidance(**{**G.__dict__, "t_s": 0.1 * k})
+        airspeed = 14.0 + (1.0 if k % 2 else -1.0)
+        tel = OwnTelemetry(g.t_s, 40.0, -86.0, 200.0, (12.0, 0.0, 0.0), airspeed_mps=airspeed)
+        cmds, memo = adapter.setpoints(g, tel, memo)
+        commanded.append(cmds[0].param2)  # type: ignore[union-attr]
+    late = np.array(commanded[100:])
+    assert np.all(np.abs(np.diff(late)) < 0.05)  # raw would swing 13 <-> 15 every step
+    assert abs(late[-1] - 14.0) < 0.05  # ground-speed target 12 + the 2 m/s head wind
+    steady = AdapterMemo(wind_mps=2.0, wind_t_s=0.0)
+    tel = OwnTelemetry(1.0, 40.0, -86.0, 200.0, (12.0, 0.0, 0.0), airspeed_mps=14.0)
+    g = Guidance(**{**G.__dict__, "t_s": 1.0})
+    memo2 = adapter.wind(g, tel, steady)
+    assert memo2.wind_mps == pytest.approx(2.0)
+    raw = 3.0  # a step: one 1 s update moves it dt / (tau + dt) of the way
+    tel3 = OwnTelemetry(1.0, 40.0, -86.0, 200.0, (12.0, 0.0, 0.0), airspeed_mps=12.0 + raw)
+    assert adapter.wind(g, tel3, steady).wind_mps == pytest.approx(2.0 + 1.0 / 6.0)

@@ -114,6 +114,9 @@ def test_unreachable_zenoh_endpoint_is_one_line_exit_2(
         ('no-zenoh = "yes"', "no-zenoh: must be true or false"),
         ('autopilot = "glider"', "autopilot:"),
         ("[mavlink]\nurl = 1", "mavlink: must be a non-empty string"),
+        ("speedup = 0.5", "speedup: must be a number >= 1, got 0.5"),
+        ('speedup = "10"', "speedup: must be a number >= 1, got '10'"),
+        ('clock = "sun"', "clock: must be 'wall' or 'autopilot'"),
     ],
 )
 def test_wrong_types_in_config_are_one_line_exit_2(

@@ -179,3 +179,33 @@ def test_over_udp_companion_manners_commands_and_garbage() -> None:
     )
     sp = next(m for m in msgs if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED")
     assert (sp.target_system, sp.type_mask, sp.vx, sp.afz) == (42, 3079, 1.0, pytest.approx(0.3))
+
+
+def test_duplicated_and_overtaken_positions_are_dropped_a_reboot_is_not() -> None:
+    store = TelemetryStore()
+    dec = TelemetryDecoder(store, lambda: 0.0)
+    ap = _autopilot()
+    parser = mavlink.MAVLink(None)
+
+    def feed(msg: mavlink.MAVLink_message) -> None:
+        for m in parser.parse_buffer(_bytes(ap, msg)) or []:
+            dec.handle(m)
+
+    def position(boot_ms: int, north_mps: float) -> mavlink.MAVLink_message:
+        return ap.global_position_int_encode(
+            boot_ms, 404237000, -869212000, 230_000, 30_000, int(north_mps * 100), 0, 0, 0
+        )
+
+    feed(ap.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                             mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, 4))  # fmt: skip
+    feed(position(10_000, 1.0))
+    feed(position(10_050, 2.0))
+    feed(position(10_000, 1.0))  # overtaken by the 10 050 ms sample: dropped
+    feed(position(10_050, 2.0))  # a duplicate: dropped
+    assert store.telemetry is not None and store.telemetry.vel_ned_mps[0] == 2.0
+    assert (store.position_count, store.stale_positions) == (2, 2)
+    feed(position(100, 3.0))  # 10 s back: the autopilot rebooted, a new sample
+    assert store.telemetry.vel_ned_mps[0] == 3.0 and store.position_count == 3
+    for _ in range(2):  # an autopilot that never fills time_boot_ms is not ordered
+        feed(position(0, 4.0))
+    assert store.position_count == 5

@@ -181,3 +181,65 @@ def test_admission_request_and_grant(free_port) -> None:  # type: ignore[no-unty
     finally:
         q.undeclare()
         ground.close()
+
+
+@pytest.mark.timeout(60)
+def test_two_vehicles_connected_only_to_the_ground_see_each_others_states(free_port) -> None:  # type: ignore[no-untyped-def]
+    # A vehicle that only connects is a Zenoh client, so the ground (a peer that listens)
+    # routes the other vehicles' states to it. As a peer it would get the ground's own
+    # publications only: the second half shows that this is what the client mode fixes.
+    port = free_port()
+    ground = zenoh.open(make_config(listen=[f"tcp/127.0.0.1:{port}"]))
+    connect = [f"tcp/127.0.0.1:{port}"]
+    try:
+        with (
+            ZenohIO(NET, "uav1", connect=connect, clock=time.time) as one,
+            ZenohIO(NET, "uav2", connect=connect, clock=time.time) as two,
+        ):
+            assert json.loads(one._config.get_json("mode")) == "client"
+            _wait(lambda: one.connected() and two.connected())
+            seen: list[str] = []
+
+            def heard() -> bool:
+                one.publish_state(_state("uav1", seq=len(seen)))
+                _, neighbours, _, _ = two.drain()
+                seen.extend(n.key for n in neighbours)
+                return bool(seen)
+
+            _wait(heard)
+            assert set(seen) == {"zenoh:uav1"}
+        # the negative control: two PEERS that only connect to the ground do not hear each
+        # other. b hears the ground's own put, sent after the ground got a's: had the ground
+        # forwarded a's, it would have reached b first (one FIFO link ground -> b).
+        conf = make_config(connect=connect, listen=[f"tcp/127.0.0.1:{free_port()}"])
+        conf.insert_json5("listen/endpoints", "[]")
+        a, b = zenoh.open(conf), zenoh.open(conf)
+        heard_b: list[bytes] = []
+        heard_ground: list[bytes] = []
+        subs = [
+            b.declare_subscriber(
+                f"skylane/{NET}/x", lambda s: heard_b.append(s.payload.to_bytes())
+            ),
+            ground.declare_subscriber(f"skylane/{NET}/x", lambda s: heard_ground.append(b"1")),
+        ]
+        try:
+
+            def ground_heard() -> bool:
+                a.put(f"skylane/{NET}/x", b"hello")
+                return bool(heard_ground)
+
+            _wait(ground_heard)
+
+            def b_heard_the_ground() -> bool:
+                ground.put(f"skylane/{NET}/x", b"from the ground")
+                return bool(heard_b)
+
+            _wait(b_heard_the_ground)
+            assert b"hello" not in heard_b and b"from the ground" in heard_b
+        finally:
+            for sub in subs:
+                sub.undeclare()
+            a.close()
+            b.close()
+    finally:
+        ground.close()

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 from typing import Any
 
-from onboard.protocol_cache import ProtocolCache, offer
+from onboard.protocol_cache import ProtocolCache, offer, offer_from_bytes
 from onboard.types import ProtocolOffer
+from protocols.canonical import MAX_DOCUMENT_BYTES
 from protocols.errors import Problem
 
 NET = "purdue-demo"
@@ -59,14 +60,37 @@ def test_invalid_documents_are_rejected_with_reasons_and_old_kept(make_doc) -> N
     assert "v_hat" in report.alerts[0].reason
 
 
-def test_future_version_waits_then_replaces(make_doc) -> None:  # type: ignore[no-untyped-def]
+def test_valid_from_beyond_the_skew_tolerance_is_refused(make_doc) -> None:  # type: ignore[no-untyped-def]
     cache, _ = offer(ProtocolCache(), [_offer(make_doc(version=3))], NOW, NET)
     cache, report = offer(
         cache, [_offer(make_doc(version=4, valid_from_unix_s=NOW + 10))], NOW, NET
     )
-    assert cache.version("L1") == 3 and "L1" in cache.pending
-    cache, report = offer(cache, [], NOW + 10, NET)
-    assert cache.version("L1") == 4 and report.replaced == ("L1",)
+    assert cache.version("L1") == 3
+    assert "beyond the 2 s clock-skew tolerance" in report.alerts[0].reason
+
+
+def test_valid_from_within_the_skew_tolerance_is_flown_at_once(make_doc) -> None:  # type: ignore[no-untyped-def]
+    cache, _ = offer(ProtocolCache(), [_offer(make_doc(version=3))], NOW, NET)
+    cache, report = offer(
+        cache, [_offer(make_doc(version=4, valid_from_unix_s=NOW + 1.5))], NOW, NET
+    )
+    assert cache.version("L1") == 4 and report.replaced == ("L1",) and not report.alerts
+    assert cache.active("L1", NOW) is not None
+
+
+def test_undecodable_bytes_are_refused_with_the_verifiers_reason(make_doc) -> None:  # type: ignore[no-untyped-def]
+    cache, _ = offer(ProtocolCache(), [_offer(make_doc(version=3))], NOW, NET)
+    cases = {
+        b'{"a": 1, "a": 2}': "appears twice",
+        b"\xff\xfe": "not UTF-8",
+        b" " * (MAX_DOCUMENT_BYTES + 1): f"the limit is {MAX_DOCUMENT_BYTES} bytes",
+        b'{"a": ': "bad JSON",
+    }
+    for data, reason in cases.items():
+        item = offer_from_bytes(NOW, "skylane/x/link/L1/protocol", data)
+        new, report = offer(cache, [item], NOW, NET)
+        assert new.version("L1") == 3
+        assert reason in report.alerts[0].reason, (data[:20], report.alerts[0].reason)
 
 
 def test_expiry_makes_the_protocol_inactive(make_doc) -> None:  # type: ignore[no-untyped-def]

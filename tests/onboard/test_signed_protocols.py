@@ -143,7 +143,7 @@ def test_signed_protocols_flown_forged_unsigned_replayed_revoked_refused(
                 await refused(lambda: put(forged), "not in the trust store")
                 unsigned = json.dumps(make_doc(version=3)).encode()
                 await refused(lambda: put(unsigned), "expected skylane.signed/1")
-                await refused(lambda: put(v1_bytes), "v1 is not newer than v2")
+                await refused(lambda: put(v1_bytes), "v1 is not newer than the flown v2")
 
                 (trust / f"{signer.key_id}.pub").unlink()  # revocation, no restart
                 await refused(lambda: swap(3), "not in the trust store")

@@ -119,11 +119,14 @@ def test_flies_over_udp_with_a_zenoh_ground(make_doc, free_port) -> None:  # typ
                     20,
                     "following",
                 )
+                # the state stream's cadence in the executor's own time (its stamps), which a
+                # loaded host does not change: 10 Hz, consecutive sequence numbers
                 n0 = len(states)
-                t0 = time.monotonic()
-                await asyncio.sleep(2.0)  # a measuring window, not a settle
-                rate = (len(states) - n0) / (time.monotonic() - t0)
-                assert rate >= 9.0, rate
+                await _until(lambda: len(states) >= n0 + 21, 30, "21 more states")
+                window = list(states)[n0 : n0 + 21]
+                spacing = np.diff([w["t_unix_s"] for w in window])
+                assert 0.08 <= float(np.median(spacing)) <= 0.15, spacing
+                assert np.all(np.diff([w["seq"] for w in window]) == 1)
                 tokens = [
                     r.ok
                     for r in ground.liveliness().get(f"skylane/{NET}/alive/*", timeout=5)

@@ -205,8 +205,9 @@ def test_authentic_documents_are_accepted_exactly_when_valid(
 ) -> None:
     got = _outcome(_envelope_bytes(doc), flown)
     try:
-        canonical_json(doc)
-        link = parse_link(doc)
+        # judged as the receiver sees it: the canonical bytes on the wire, where 1.0 and 1
+        # are the same number (RFC 8785), so {"entries_per_period": 1.0} is the integer 1
+        link = parse_link(json.loads(canonical_json(doc)))
         valid = not freshness_problems(link, now_unix_s=NOW, flown_version=flown)
     except (ProtocolRejected, CanonicalError):
         valid = False  # CanonicalError: no signature can exist for it (NaN, 2^53 + 1, ...)
@@ -359,3 +360,15 @@ def test_the_parser_never_raises_anything_but_protocol_rejected(data: bytes) -> 
 def test_loader_decoder_refuses_pathological_json(data: bytes) -> None:
     with pytest.raises(ProtocolRejected):
         _decode_json(data, "x")
+
+
+def test_an_integral_double_is_the_integer_on_the_wire() -> None:
+    # found by the fuzzer: 1.0 and 1 are one number in canonical JSON (RFC 8785), so what a
+    # receiver verifies is the integer; the document as typed (1.0) is refused by the loader,
+    # and so by `skylane protocol sign`, which validates before it signs
+    doc = {**copy.deepcopy(BASE), "entries_per_period": 1.0}
+    got = _outcome(canonical_json(_seal(doc, KEY)))
+    assert not isinstance(got, ProtocolRejected), got
+    assert got.entries_per_period == 1 and isinstance(got.entries_per_period, int)
+    with pytest.raises(ProtocolRejected, match="must be an integer"):
+        parse_link(doc)

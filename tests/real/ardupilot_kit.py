@@ -265,6 +265,11 @@ class ArduPilot:
         defaults = self.workdir / f"{self.vehicle}.parm"
         self.workdir.mkdir(parents=True, exist_ok=True)
         shutil.copy(self.firmware / "ardupilot" / f"{self.vehicle}.parm", defaults)
+        with defaults.open("a") as f:
+            # no dataflash log and no terrain database: their disk writes are suspects of
+            # the ArduCopter SITL pauses measured here (0.4-1.2 s of wall time, their own
+            # clocks with them, two instances at once); the tests need neither
+            f.write("\nLOG_BACKEND_TYPE 0\nTERRAIN_ENABLE 0\n")
         self.serial0_port = self.serial0_port or free_udp_port()
         self.gcs = Gcs(free_udp_port(), self.sysid)
         lat, lon, alt, hdg = self.home
@@ -334,9 +339,15 @@ class ArduPilot:
             self.g.set_mode(PLANE_MODES["TAKEOFF"])
             self.arm(timeout_s)
         else:
-            self.g.set_mode(COPTER_MODES["GUIDED"])
+            guided = COPTER_MODES["GUIDED"]
+            self.g.set_mode(guided)
 
             def took_off() -> bool:
+                # GUIDED asked for before the copter has initialised is replaced by its initial
+                # mode (STABILIZE, 0) when initialisation completes (measured): ask again
+                if self.g.mode != guided:
+                    self.g.command_acked(176, 1, guided)
+                    return False
                 # armed on the ground it disarms itself after DISARM_DELAY (10 s simulated,
                 # 1 s of wall time at speed-up 10): arm again until NAV_TAKEOFF is taken
                 if not self.g.armed:

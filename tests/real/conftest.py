@@ -21,29 +21,22 @@ def firmware_dir() -> Path:
     return Path(env).expanduser().resolve() if env else (ROOT.parent / "shared" / "firmware")
 
 
-# Tests that fly whole real-firmware missions with skylane onboard. They have not yet passed
-# on this machine (the executors handed back on stale telemetry while the host was saturated,
-# issues 8 and 9 stay open), so the default test run does not gate CI on them: they run with
-# SKYLANE_REAL_FLIGHTS=1, which `make test-real` sets.
+# Tests that fly whole real-firmware missions with skylane onboard. They run whenever the
+# firmware folder exists (make test, CI); the executors run on the autopilot's clock
+# (--clock autopilot), so a SITL slowed by a loaded host no longer fails them on "stale"
+# telemetry. SKYLANE_REAL_FLIGHTS=0 skips them (with that reason) for a quick local run.
 FLIGHT_FIXTURES = {"planes", "copters"}
-# ... except the single real PX4 quad, which has passed repeatedly here (12-28 s wall)
-VERIFIED_FLIGHTS = {"test_one_real_px4_quad_flies_the_link"}
-FLIGHTS_ENABLED = os.environ.get("SKYLANE_REAL_FLIGHTS") == "1"
+FLIGHTS_ENABLED = os.environ.get("SKYLANE_REAL_FLIGHTS", "1") != "0"
 
 
 def _is_flight(item: pytest.Item) -> bool:
-    if getattr(item, "originalname", item.name) in VERIFIED_FLIGHTS:
-        return False
     names = set(getattr(item, "fixturenames", ()))
     return bool(names & FLIGHT_FIXTURES) or Path(str(item.fspath)).name.startswith("test_px4_")
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     here = Path(__file__).resolve().parent
-    skip_flight = pytest.mark.skip(
-        reason="real-firmware flight not yet verified here; set SKYLANE_REAL_FLIGHTS=1 "
-        "(make test-real) to fly it"
-    )
+    skip_flight = pytest.mark.skip(reason="real flights turned off (SKYLANE_REAL_FLIGHTS=0)")
     for item in items:
         if here in Path(str(item.fspath)).resolve().parents:
             item.add_marker(pytest.mark.real_autopilot)

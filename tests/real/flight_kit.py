@@ -3,7 +3,8 @@
 Each flight starts three real ArduPilot instances (``-I0..2``, ``--speedup 10``, scratch
 directories), arms them as soon as the firmware allows, takes them off (ArduPlane TAKEOFF
 mode, ArduCopter GUIDED + NAV_TAKEOFF) and hands each to its own ``skylane onboard``
-subprocess (``--mavlink udpin`` on the instance's ``--serial0``, ``--speedup 10``), with one
+subprocess (``--mavlink udpin`` on the instance's ``--serial0``, ``--clock autopilot
+--speedup 10``, a ``--zenoh-listen`` endpoint of its own), with one
 ``skylane ground`` subprocess broadcasting the link over Zenoh on tcp/127.0.0.1 (scouting
 off). The planes enter 20 simulated seconds apart. This test watches every vehicle on its own
 MAVLink link (``--serial1``) and the Zenoh states and alerts. One flight per airframe is shared
@@ -26,7 +27,6 @@ from typing import Any
 
 import numpy as np
 import pymap3d
-import pytest
 from ardupilot_kit import (
     ArduPilot,
     Sample,
@@ -42,23 +42,10 @@ from protocols.link import Link
 ROOT = Path(__file__).resolve().parents[2]
 DATA = ROOT / "tests" / "data" / "real"
 SPEEDUP = 10.0  # boot, sensor settling and arming checks
-# from the first take-off on (all instances alike), and the executors' --speedup: the
-# executor's 0.5 s telemetry timeout becomes 0.5 / N s of wall time, and at N = 5 a loaded
-# 2-core machine stalled a process that long (measured); SKYLANE_REAL_SPEEDUP overrides
-FLIGHT_SPEEDUP = float(os.environ.get("SKYLANE_REAL_SPEEDUP", "2"))
-#: a host busier than this (1-minute load per core) cannot keep real-time SITLs and their
-#: executors on time: the flights would judge its scheduler, so they are skipped
-#: (SKYLANE_REAL_MAX_LOAD overrides)
-MAX_LOAD_PER_CORE = float(os.environ.get("SKYLANE_REAL_MAX_LOAD", "2"))
-
-
-def skip_if_overloaded() -> None:
-    load = os.getloadavg()[0] / (os.cpu_count() or 1)
-    if load > MAX_LOAD_PER_CORE:
-        pytest.skip(f"host overloaded (load {load:.1f} per core > {MAX_LOAD_PER_CORE}): real-time "
-                    "SITL flights would fail on scheduling stalls, not on skylane")  # fmt: skip
-
-
+# from the first take-off on (all instances alike), and the executors' nominal --speedup:
+# the executors run on the autopilot's clock (--clock autopilot), so a SITL that realises
+# less than N x on a loaded host slows its executor with it; SKYLANE_REAL_SPEEDUP overrides
+FLIGHT_SPEEDUP = float(os.environ.get("SKYLANE_REAL_SPEEDUP", "10"))
 SKYLANE = [sys.executable, "-m", "skylane"]
 SETTLE_S = 25.0  # simulated seconds after entry before the speed is judged
 CHECK_S = 15.0  # simulated seconds of judged flight
@@ -78,6 +65,7 @@ class Flight:
     wall_s: float = 0.0
     end_logs: dict[str, str] = field(default_factory=dict)  # onboard logs at end_wall_s
     provoked: bool = False
+    metrics: dict[str, dict[str, float]] = field(default_factory=dict)  # per vehicle
 
     def log(self, name: str) -> str:
         return self.logs[name].read_text(errors="replace")
@@ -115,9 +103,13 @@ def _onboard(
 ) -> subprocess.Popen[bytes]:
     cmd = [*SKYLANE, "-v", "onboard", "--mavlink", f"udpin://127.0.0.1:{ap.serial0_port}",
            "--vehicle", name, "--network", "skylane-real", "--speedup", f"{FLIGHT_SPEEDUP:g}",
-           "--rate-hz", "50", *extra]  # fmt: skip
+           "--clock", "autopilot", "--rate-hz", "50", *extra]  # fmt: skip
     if zport:
-        cmd += ["--zenoh-connect", f"tcp/127.0.0.1:{zport}"]
+        # a listen endpoint of its own: Zenoh peers that only connect to the ground never
+        # get each other's states (the ground does not route between peers, measured); with
+        # one, gossip scouting connects the executors to each other
+        cmd += ["--zenoh-connect", f"tcp/127.0.0.1:{zport}",
+                "--zenoh-listen", f"tcp/127.0.0.1:{free_tcp_port()}"]  # fmt: skip
     return _popen(cmd, log)
 
 
@@ -154,7 +146,6 @@ def _fly(
     stagger_s: float, alt_m: float, *, provoke: bool = False,
 ) -> Any:  # fmt: skip
     """Generator body of the flight fixtures: yields the Flight, cleans up after."""
-    skip_if_overloaded()
     t_start = time.monotonic()
     link = load_link(link_file)
     home_alt = link.origin.alt_m - alt_m
@@ -209,14 +200,25 @@ def _fly(
         wait_for(lambda: last.g.latest().boot_s >= t_last + SETTLE_S + CHECK_S, 120, "flight")
         flight.end_wall_s = time.monotonic()
         flight.end_logs = {name: flight.log(name) for name in names}
+        for ap in aps:  # kept beside the logs for a post-mortem
+            ss = ap.g.series()
+            np.savez(tmp / f"track-v{ap.sysid}.npz", wall=[s.wall_s for s in ss],
+                     boot=[s.boot_s for s in ss], q=_enu(ss, link),
+                     vel_ned=[s.vel_ned_mps for s in ss], airspeed=[s.airspeed_mps for s in ss],
+                     mode=[s.mode for s in ss])  # fmt: skip
         if provoke:  # the real ArduPlane refuses speeds above AIRSPEED_MAX (FAILED)
             aps[0].g.set_param("AIRSPEED_MAX", 15.0)
 
-            def reported() -> bool:
-                n = len(refusal_lines(flight.log(names[0])))
-                return n >= 5 and len(command_alerts(flight, names[0])) >= n
+            def reported() -> bool:  # every refusal alerted, then the failsafe hand-back
+                log = flight.log(names[0])
+                n = len(refusal_lines(log))
+                return (
+                    n >= 3
+                    and len(command_alerts(flight, names[0])) >= n
+                    and ("FAILSAFE command" in log)
+                )
 
-            wait_for(reported, 60, "refusals reported")
+            wait_for(reported, 60, "refusals reported and failsafe")
             flight.provoked = True
         flight.wall_s = time.monotonic() - t_start
         yield flight
@@ -242,37 +244,62 @@ def _flown(flight: Flight, ap: ArduPilot) -> list[Sample]:
     return [s for s in ap.g.series() if t0 <= s.wall_s <= flight.end_wall_s]
 
 
+def flight_metrics(flight: Flight, ap: ArduPilot) -> dict[str, float]:
+    """One vehicle's numbers after entry: speed error (judged SETTLE_S after entry), least
+    distance to the walls, realised speed-up (autopilot s per wall s)."""
+    flown = _flown(flight, ap)
+    assert flown, f"v{ap.sysid}: no samples after entry"
+    q = _enu(flown, flight.link).reshape(-1, 3)
+    d_in = flight.link.walls.b_m - q @ flight.link.walls.A.T
+    t_judge = flown[0].boot_s + SETTLE_S
+    speeds = np.array([math.hypot(*s.vel_ned_mps[:2]) for s in flown if s.boot_s >= t_judge])
+    err = np.abs(speeds - flight.link.speed_hat_mps)
+    wall = flown[-1].wall_s - flown[0].wall_s
+    m = {
+        "judged": float(speeds.size),
+        "speed_mean_mps": round(float(speeds.mean()), 2) if speeds.size else math.nan,
+        "speed_err_max_mps": round(float(err.max()), 2) if speeds.size else math.nan,
+        "min_wall_distance_m": round(float(d_in.min()), 1),
+        "realised_speedup": round((flown[-1].boot_s - flown[0].boot_s) / max(wall, 1e-9), 1),
+    }
+    flight.metrics[f"v{ap.sysid}"] = m
+    return m
+
+
 def check_speed_and_tube(flight: Flight) -> None:
-    v_hat = flight.link.speed_hat_mps
+    for ap in flight.aps:
+        flight_metrics(flight, ap)
+    print(f"[{flight.aps[0].vehicle} x{len(flight.aps)}] wall_s={flight.wall_s:.1f} "
+          f"{flight.metrics}")  # fmt: skip
     for ap in flight.aps:
         flown = _flown(flight, ap)
-        assert flown, f"v{ap.sysid}: no samples after entry"
         q = _enu(flown, flight.link).reshape(-1, 3)
-        assert q.shape[1] == 3
         inside = np.asarray(inside_tube(q, flight.link))
         assert inside.all(), f"v{ap.sysid} left the tube at q = {q[~inside][0]}"
-        t_judge = flown[0].boot_s + SETTLE_S
-        speeds = np.array([math.hypot(*s.vel_ned_mps[:2]) for s in flown if s.boot_s >= t_judge])
-        assert speeds.size > 50, f"v{ap.sysid}: too few judged samples"
-        worst = float(np.max(np.abs(speeds - v_hat)))
+        m = flight.metrics[f"v{ap.sysid}"]
+        assert m["judged"] > 50, f"v{ap.sysid}: too few judged samples"
+        worst = m["speed_err_max_mps"]
         assert worst <= 1.0, f"v{ap.sysid}: ground speed off |v_hat| by {worst:.2f} m/s"
 
 
 def check_separation(flight: Flight) -> float:
-    """Least pairwise distance while at least two vehicles fly (m); asserts >= d_min."""
+    """Least pairwise distance while both vehicles of a pair fly the link (from the later one's
+    FOLLOWING to the end; before it, the later one may still be parked at the same home), m;
+    asserts >= d_min."""
     series = {ap.sysid: ap.g.series() for ap in flight.aps}
-    t_lo = max(flight.following_wall_s[f"v{ap.sysid}"] for ap in flight.aps[:2]) - 5.0
-    grid = np.arange(t_lo, flight.end_wall_s, 0.01)
-    pos = {}
-    for sysid, ss in series.items():
-        t = np.array([s.wall_s for s in ss])
-        q = _enu(ss, flight.link)
-        pos[sysid] = np.stack([np.interp(grid, t, q[:, k]) for k in range(3)], axis=1)
     least = math.inf
-    ids = sorted(pos)
+    ids = sorted(series)
     for i, a in enumerate(ids):
         for b in ids[i + 1 :]:
-            least = min(least, float(np.min(np.linalg.norm(pos[a] - pos[b], axis=1))))
+            t_lo = max(flight.following_wall_s[f"v{a}"], flight.following_wall_s[f"v{b}"])
+            grid = np.arange(t_lo, flight.end_wall_s, 0.01)
+            pos = []
+            for sysid in (a, b):
+                t = np.array([s.wall_s for s in series[sysid]])
+                q = _enu(series[sysid], flight.link)
+                pos.append(np.stack([np.interp(grid, t, q[:, k]) for k in range(3)], axis=1))
+            least = min(least, float(np.min(np.linalg.norm(pos[0] - pos[1], axis=1))))
+    flight.metrics["separation"] = {"min_m": round(least, 1)}
     assert least >= flight.link.d_min_m, f"separation {least:.2f} m < d_min"
     return least
 

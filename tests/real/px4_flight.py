@@ -228,6 +228,7 @@ class Flight:
     watchers: list[GcsWatcher] = field(default_factory=list)
     gcs: GcsLink = field(default_factory=GcsLink)
     onboards: dict[int, subprocess.Popen[bytes]] = field(default_factory=dict)
+    speed_factor: float = px4_kit.SPEED_FACTOR  # the last started instance's (the executors')
 
     @property
     def endpoint(self) -> str:
@@ -248,6 +249,7 @@ class Flight:
     ) -> None:
         proc = px4_kit.start_px4(self.firmware, self.tmp, instance, model, home, params=params,
                                  speed_factor=speed_factor)  # fmt: skip
+        self.speed_factor = speed_factor
         self.px4.append(proc)
         self.watchers.append(GcsWatcher(self.gcs, instance))
 
@@ -255,7 +257,12 @@ class Flight:
         argv = [sys.executable, "-m", "skylane", "-v", "onboard",
                 "--mavlink", f"udpin://127.0.0.1:{px4_kit.API_PORT_BASE + instance}",
                 "--vehicle", f"px4-{instance}", "--network", self.link.network,
-                "--route", self.link.link_id, "--zenoh-connect", self.endpoint, *extra]  # fmt: skip
+                "--route", self.link.link_id, "--zenoh-connect", self.endpoint,
+                # its own listen endpoint, so that gossip connects the executors to each
+                # other (the ground does not route states between peers)
+                "--zenoh-listen", f"tcp/127.0.0.1:{free_tcp_port()}",
+                "--clock", "autopilot", "--speedup", f"{self.speed_factor:g}",
+                "--rate-hz", "50", *extra]  # fmt: skip
         self.onboards[instance] = _spawn(argv, self.tmp / f"onboard{instance}.log")
 
     def alive(self) -> None:

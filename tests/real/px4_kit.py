@@ -26,6 +26,12 @@ API_PORT_BASE = 14540
 GCS_PORT = 14550  # every instance's ground-station link sends here
 GCS_LOCAL_PORT_BASE = 18570  # ... from 18570 + N (where commands to instance N go)
 SPEED_FACTOR = 10.0
+#: PX4 runs at this nice level: each instance has ~30 threads and the scheduler is fair per
+#: thread, so three instances at nice 0 starved each single-threaded Python executor (and
+#: this test's reader) for seconds (their UDP sockets queued 100 kB-6 MB, HEARTBEATs were
+#: dropped, setpoints stopped; measured). Niced, a starved PX4 simply runs slower, which its
+#: executor follows on the autopilot's clock (--clock autopilot).
+PX4_NICE = int(os.environ.get("SKYLANE_PX4_NICE", "10"))
 LOCK_PATH = Path("/tmp/skylane-px4-ports.lock")
 
 
@@ -149,6 +155,7 @@ def start_px4(
         stdout=log,
         stderr=subprocess.STDOUT,
         start_new_session=True,
+        preexec_fn=lambda: os.nice(PX4_NICE) and None,
     )
     log.close()
     return Px4Process(instance, model, proc, work)

@@ -77,17 +77,17 @@ def test_refused_commands_are_reported(planes: Flight) -> None:
     assert planes.provoked, "no refusal provoked"
     refused = refusal_lines(planes.log("v1"))
     alerts = command_alerts(planes, "v1")
-    assert len(refused) >= 5 and len(alerts) >= len(refused), (refused, alerts)
+    assert len(refused) >= 3 and len(alerts) >= len(refused), (refused, alerts)
     assert all("43000" in a["reason"] and "MAV_RESULT 4" in a["reason"] for a in alerts)
 
 
-@pytest.mark.xfail(
-    reason="executor: an ACCEPTED ack of any command resets the refusal count, and ArduPlane "
-    "gets three commands a step, so one persistently refused command never fails safe",
-    strict=False,
-)
 def test_a_persistently_refused_command_hands_back(planes: Flight) -> None:
-    assert "FAILSAFE command" in planes.log("v1")
+    """GUIDED_CHANGE_SPEED refused forever while _ALTITUDE and _HEADING are accepted: the
+    executor counts refusals per command, fails safe after three and hands back (LOITER)."""
+    log = planes.log("v1")
+    line = next(x for x in log.splitlines() if "FAILSAFE command" in x)
+    assert "43000" in line and "loiter" in line, line
+    wait_for(lambda: planes.aps[0].g.mode == 12, 30, "LOITER after the hand-back")
 
 
 def test_three_arduplanes_20_s_apart_keep_separation(planes: Flight) -> None:

@@ -24,6 +24,10 @@ LINK = Path(__file__).resolve().parents[1] / "data" / "real" / "px4-fw-link.json
 TAKEOFF_ALT_M = 25.0  # MIS_TAKEOFF_ALT of the airplane (default)
 SETTLE_S = 10.0  # PX4 seconds after the entrance before course and speed are checked
 FLY_S = 40.0
+# 5x. With the executor on the autopilot's clock the course also holds at 10x (2.2 deg,
+# speed error 0.57 m/s, 11.7 s wall at load 7; on the scaled wall clock it wandered +-10-45
+# deg), but at load 15 the starved SIH airplane at 10x lost attitude ("Attitude failure
+# (roll)", a PX4 failsafe) before the entrance: its controllers lag its wall-paced physics
 SPEED_FACTOR = float(os.environ.get("SKYLANE_PX4_FW_SPEED", "5"))
 
 
@@ -36,11 +40,6 @@ def px4_firmware(firmware: Path) -> Path:
 
 
 @pytest.mark.timeout(150)
-@pytest.mark.xfail(
-    strict=False,
-    reason="speed check met in 1 of 2 runs (max |ground speed - v_hat| 1.26 and 1.87 m/s): "
-    "in FOLLOWING the airplane's altitude wanders ~15 m and trades speed for it",
-)
 def test_real_px4_airplane_flies_the_link_axis_at_v_hat(px4_firmware: Path, tmp_path: Path) -> None:
     t0 = time.monotonic()
     with flight(tmp_path, px4_firmware, LINK) as f:

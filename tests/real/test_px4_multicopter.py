@@ -10,6 +10,7 @@ records the flight. Checks after entry: speed within 1 m/s of |v_hat|, inside th
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
@@ -22,6 +23,11 @@ LINK = Path(__file__).resolve().parents[1] / "data" / "real" / "px4-mc-link.json
 SETTLE_S = 5.0  # PX4 seconds after crossing the entrance before the speed check starts
 FLY_S = 30.0
 TAKEOFF_ALT_M = 10.0  # MIS_TAKEOFF_ALT: the link origin is this far above home
+# PX4_SIM_SPEED_FACTOR: one SIH at 10x; three at 5x, which this 2-core host sustains beside
+# their executors (at 10x their sensors timed out under load, MAG / BARO TIMEOUT, measured),
+# so that the three simulations keep one common time (separation is judged in wall time)
+SPEED_ONE = float(os.environ.get("SKYLANE_PX4_SPEED", "10"))
+SPEED_THREE = float(os.environ.get("SKYLANE_PX4_SPEED_THREE", "5"))
 
 
 @pytest.fixture
@@ -40,18 +46,23 @@ def _homes(link_origin: tuple[float, float, float], n: int) -> list[tuple[float,
     return [(lat + k * dlat, lon, alt) for k in offsets]
 
 
-def _fly(f: Flight, n: int, gap_s: float) -> list[dict[str, np.ndarray]]:
+def _fly(f: Flight, n: int, gap_s: float, speed_factor: float) -> list[dict[str, np.ndarray]]:
     o = f.link.origin
     f.start_ground()
-    # home on the ground below the link origin; AUTO_TAKEOFF climbs to the link's axis
+    # home on the ground below the link origin; AUTO_TAKEOFF climbs to the link's axis.
+    # COM_DISARM_PRFLT: PX4 disarms an armed quad that has not taken off after 10 s of its
+    # time (1 s of wall time at 10x); a loaded host missed that window (measured)
     home_alt = o.alt_m - TAKEOFF_ALT_M
+    params = {"MIS_TAKEOFF_ALT": TAKEOFF_ALT_M, "COM_DISARM_PRFLT": 60.0}
+    # one at a time: booting SIH instances side by side starved each other's simulated
+    # sensors (MAG / BARO TIMEOUT, "battery unhealthy", a failsafe blind landing; measured)
     for i, home in enumerate(_homes((o.lat_deg, o.lon_deg, home_alt), n)):
-        f.start_vehicle(i, "sihsim_quadx", home, {"MIS_TAKEOFF_ALT": TAKEOFF_ALT_M})
-    for w in f.watchers:
-        w.take_off(min_rel_alt_m=0.9 * TAKEOFF_ALT_M)
+        f.start_vehicle(i, "sihsim_quadx", home, params, speed_factor=speed_factor)
+        f.watchers[i].take_off(min_rel_alt_m=0.9 * TAKEOFF_ALT_M)
     tracks_done = [False] * n
     t_hand: list[float] = []
     deadline = time.monotonic() + 60.0 + 10.0 * n
+    next_check = 0.0
     while not all(tracks_done):
         f.alive()
         now0 = f.watchers[0].sim_now()
@@ -59,13 +70,20 @@ def _fly(f: Flight, n: int, gap_s: float) -> list[dict[str, np.ndarray]]:
         if k < n and (k == 0 or now0 >= t_hand[0] + k * gap_s):
             f.hand_over(k)
             t_hand.append(now0)
-        for i in range(len(t_hand)):
+        # the whole track in the link frame once a second: converting it every poll
+        # starved this process's GCS reader thread (6 MB queued on its socket, measured)
+        due = time.monotonic() >= next_check
+        if due:
+            next_check = time.monotonic() + 1.0
+        for i in range(len(t_hand) if due else 0):
             a = f.watchers[i].arrays(f.link)
             past = entered(a["q"], f.link) & (a["mode"] == OFFBOARD)
             if past.any():
                 t_in = a["sim"][np.argmax(past)]
                 tracks_done[i] = a["sim"][-1] >= t_in + FLY_S
-        if time.monotonic() > deadline:
+        if time.monotonic() > deadline or any(p.poll() is not None for p in f.onboards.values()):
+            for i, w in enumerate(f.watchers):  # for a post-mortem
+                np.savez(f.tmp / f"track{i}.npz", **w.arrays(f.link))
             logs = "\n".join(f.log(f"onboard{i}") for i in f.onboards)
             raise AssertionError(f"quads did not fly {FLY_S} s past the entrance:\n{logs}")
         time.sleep(0.05)
@@ -101,21 +119,26 @@ def _check_vehicle(i: int, a: dict[str, np.ndarray], f: Flight) -> dict[str, flo
 def test_one_real_px4_quad_flies_the_link(px4_firmware: Path, tmp_path: Path) -> None:
     t0 = time.monotonic()
     with flight(tmp_path, px4_firmware, LINK) as f:
-        (a,) = _fly(f, 1, 0.0)
+        (a,) = _fly(f, 1, 0.0, SPEED_ONE)
         stats = _check_vehicle(0, a, f)
     summary("px4 quad", wall_s=round(time.monotonic() - t0, 1), **stats)
 
 
 @pytest.mark.timeout(200)
-@pytest.mark.xfail(
-    strict=False,
-    reason="not yet seen passing: on the shared development machine (load average 20-50) "
-    "three SIH instances ran at ~0.2x and did not finish their takeoffs within the deadline",
+@pytest.mark.skipif(
+    os.environ.get("SKYLANE_REAL_FLIGHTS") != "all",
+    reason="not reliable on a shared 2-core host, so kept out of make test (SKYLANE_REAL_FLIGHTS"
+    "=all flies it): passed 1 of 4 runs after the fixes (d_min 7.4 m, worst speed error 0.91 "
+    "m/s, 54 s wall at load 11); the others failed at load 5-22: executors went 5 s and more "
+    "without a position while the test's reader of the same PX4s saw gaps <= 0.9 s ('position "
+    "telemetry 0.54-4.6 s old', 'HEARTBEAT lost'; suspected: three SIH instances of ~30 threads "
+    "each starve the executors, whose sockets overflow), or quads crawled at 2-3.5 m/s for 20 s "
+    "after entry (worst speed error 2.13 m/s)",
 )
 def test_three_real_px4_quads_enter_20_s_apart(px4_firmware: Path, tmp_path: Path) -> None:
     t0 = time.monotonic()
     with flight(tmp_path, px4_firmware, LINK) as f:
-        tracks = _fly(f, 3, 20.0)
+        tracks = _fly(f, 3, 20.0, SPEED_THREE)
         stats = [_check_vehicle(i, a, f) for i, a in enumerate(tracks)]
         link = f.link
         # separation over a common wall-clock grid (each PX4 has its own boot clock)

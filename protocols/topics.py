@@ -1,7 +1,9 @@
-"""Zenoh key expressions of design.md section 4, built in one place.
+"""Zenoh key expressions of design.md section 4, built in one place (ground, vehicles, demo).
 
-Every name that goes into a key has already been checked against the schema's name pattern
-(no ``/``, ``*``, ``$``, ``?``, ``#``), so plain string formatting is safe here.
+Pure string building: the transports (``ground.zenoh_io``, ``onboard.zenoh_io``) and the demo
+use these, so a key has one spelling everywhere. Every name that goes into a key has already
+been checked against the schema's name pattern (no ``/``, ``*``, ``$``, ``?``, ``#``), so
+plain string formatting is safe here.
 """
 
 from __future__ import annotations
@@ -53,6 +55,15 @@ def alert_key(net: str, kind: str, vehicle: str) -> str:
 
 def alerts_selector(net: str) -> str:
     return f"{PREFIX}/{net}/alert/**"
+
+
+def alive_key(net: str, vehicle: str) -> str:
+    """``skylane/<net>/alive/<vehicle>``: a vehicle's liveliness token."""
+    return f"{PREFIX}/{net}/alive/{vehicle}"
+
+
+def alives_selector(net: str) -> str:
+    return f"{PREFIX}/{net}/alive/*"
 
 
 def swap_key(net: str, link_id: str) -> str:
