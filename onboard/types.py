@@ -114,7 +114,10 @@ class NeighbourObservation:
 
     Exactly one of ``lat_deg/lon_deg/alt_m`` (absolute, from ADS-B or a Zenoh state) or
     ``rel_ned_m`` (relative to own position at ``t_s``, from OBSTACLE_DISTANCE_3D) is given.
-    ``neighbour_id`` is unique within ``source``.
+    ``neighbour_id`` is unique within ``source``. ``t_s`` (executor clock) is when the
+    position was valid: the arrival time for ADS-B and obstacles, and for a Zenoh state the
+    sender's stamp mapped onto our clock by the smallest recent transit offset
+    (``onboard.neighbours.StateOrder``), so that a delayed state is predicted from its age.
     """
 
     source: Literal["adsb", "obstacle", "zenoh"]
