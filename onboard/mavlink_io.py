@@ -184,6 +184,16 @@ class TelemetryDecoder:
         if self.autopilot_clock is not None and name in _TIMED:
             sample_s = self.autopilot_clock.observe(msg.time_boot_ms / 1000.0, self.wall())
         if name == "GLOBAL_POSITION_INT":
+            hdg = None if msg.hdg == 65535 else msg.hdg / 100.0
+            telemetry = OwnTelemetry(  # an impossible value raises here: a bad frame
+                t_s=sample_s,
+                lat_deg=msg.lat * 1e-7,
+                lon_deg=msg.lon * 1e-7,
+                alt_m=msg.alt * 1e-3,
+                vel_ned_mps=(msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01),
+                airspeed_mps=s.airspeed_mps,
+                heading_deg=hdg,
+            )
             # a duplicated or overtaken sample (a lossy radio, reordering) is older than the
             # one we hold: keep the newer. A boot time far back is a reboot, taken as new;
             # an autopilot that leaves time_boot_ms 0 is not ordered at all.
@@ -193,16 +203,7 @@ class TelemetryDecoder:
                 s.stale_positions += 1
                 return
             self._position_boot_ms = boot_ms
-            hdg = None if msg.hdg == 65535 else msg.hdg / 100.0
-            s.telemetry = OwnTelemetry(
-                t_s=sample_s,
-                lat_deg=msg.lat * 1e-7,
-                lon_deg=msg.lon * 1e-7,
-                alt_m=msg.alt * 1e-3,
-                vel_ned_mps=(msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01),
-                airspeed_mps=s.airspeed_mps,
-                heading_deg=hdg,
-            )
+            s.telemetry = telemetry
             s.position_perf_s = time.perf_counter()
             s.position_count += 1
             if self.on_position is not None:
