@@ -20,7 +20,6 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
-import re
 import threading
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -50,7 +49,7 @@ def load_config_file(path: str | Path) -> zenoh.Config:
     try:
         return zenoh.Config.from_file(str(path))
     except zenoh.ZError as exc:
-        raise ZenohConfigError(f"Zenoh config {path}: {_short(exc)}") from None
+        raise ZenohConfigError(f"Zenoh config {path}: {topics.zenoh_reason(str(exc))}") from None
 
 
 def make_config(
@@ -82,7 +81,7 @@ def make_config(
                 config.insert_json5(key, json.dumps(list(endpoints)))
             except zenoh.ZError as exc:
                 raise EndpointError(
-                    f"bad Zenoh endpoint in {list(endpoints)}: {_short(exc)}"
+                    f"bad Zenoh endpoint in {list(endpoints)}: {topics.zenoh_reason(str(exc))}"
                 ) from None
     return config
 
@@ -99,24 +98,6 @@ def file_endpoints(config: zenoh.Config) -> tuple[list[str], list[str]]:
     return out[0], out[1]
 
 
-def _short(exc: BaseException) -> str:
-    """Zenoh's message on one line, without its Rust source locations."""
-    text = str(exc)
-    m = re.search(r'msg: "((?:[^"\\]|\\.)*)"', text)
-    if m:
-        where = re.search(r"line: (\d+), column: (\d+)", text)
-        text = m.group(1).replace('\\"', '"')
-        if where:
-            text += f" (line {where.group(1)}, column {where.group(2)})"
-    else:
-        pest = re.search(r"-->\s*(\d+):(\d+)", text)
-        expected = re.search(r"=\s*([^\n]+)", text)
-        if pest and expected:  # a JSON5 syntax error, drawn over several lines
-            text = f"line {pest.group(1)}, column {pest.group(2)}: {expected.group(1)}"
-    text = re.sub(r"\s+at /\S+?\.rs:\d+\.?", "", text)
-    return " ".join(text.split()).rstrip(".")
-
-
 def open_session(
     listen: Sequence[str] = (),
     connect: Sequence[str] = (),
@@ -131,7 +112,7 @@ def open_session(
         eps = ", ".join([*listen, *connect])
         where = f" with config {config_file}" if config_file is not None else ""
         where += f" on {eps}" if eps else ("" if where else " on the default endpoints")
-        raise EndpointError(f"cannot open Zenoh{where}: {_short(exc)}") from None
+        raise EndpointError(f"cannot open Zenoh{where}: {topics.zenoh_reason(str(exc))}") from None
 
 
 class GroundNode:

@@ -18,7 +18,6 @@ from __future__ import annotations
 import heapq
 import json
 import logging
-import re
 import threading
 import zlib
 from collections.abc import Callable, Sequence
@@ -46,30 +45,12 @@ class ZenohConfigError(OSError):
     """A ``--zenoh-config`` file that cannot be read or that Zenoh refuses (one line, exit 2)."""
 
 
-def zenoh_reason(exc: BaseException) -> str:
-    """Zenoh's message on one line, without its Rust source locations."""
-    text = str(exc)
-    m = re.search(r'msg: "((?:[^"\\]|\\.)*)"', text)
-    if m:
-        where = re.search(r"line: (\d+), column: (\d+)", text)
-        text = m.group(1).replace('\\"', '"')
-        if where:
-            text += f" (line {where.group(1)}, column {where.group(2)})"
-    else:
-        pest = re.search(r"-->\s*(\d+):(\d+)", text)
-        expected = re.search(r"=\s*([^\n]+)", text)
-        if pest and expected:  # a JSON5 syntax error, drawn over several lines
-            text = f"line {pest.group(1)}, column {pest.group(2)}: {expected.group(1)}"
-    text = re.sub(r"\s+at /\S+?\.rs:\d+\.?", "", text)
-    return " ".join(text.split()).rstrip(".")
-
-
 def load_config_file(path: str) -> zenoh.Config:
     """A Zenoh config from a JSON5 (or JSON, YAML) file, or :class:`ZenohConfigError`."""
     try:
         return zenoh.Config.from_file(str(path))
     except zenoh.ZError as exc:
-        raise ZenohConfigError(f"Zenoh config {path}: {zenoh_reason(exc)}") from None
+        raise ZenohConfigError(f"Zenoh config {path}: {topics.zenoh_reason(str(exc))}") from None
 
 
 def config_connect_endpoints(config: zenoh.Config) -> list[str]:
@@ -108,7 +89,7 @@ def make_config(
                 conf.insert_json5(key, json.dumps(list(endpoints)))
             except zenoh.ZError as exc:
                 raise ZenohConfigError(
-                    f"bad Zenoh endpoint in {list(endpoints)}: {zenoh_reason(exc)}"
+                    f"bad Zenoh endpoint in {list(endpoints)}: {topics.zenoh_reason(str(exc))}"
                 ) from None
     return conf
 
@@ -180,7 +161,7 @@ class ZenohIO:
         try:
             self._session = zenoh.open(self._config)
         except zenoh.ZError as exc:
-            reason = zenoh_reason(exc)
+            reason = topics.zenoh_reason(str(exc))
             if reason.startswith("Unable to connect"):  # a client with no router or peer up yet
                 raise ZenohNotYetReachable(f"cannot open the Zenoh session: {reason}") from None
             raise OSError(f"cannot open the Zenoh session: {reason}") from None

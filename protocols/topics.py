@@ -8,6 +8,8 @@ plain string formatting is safe here.
 
 from __future__ import annotations
 
+import re
+
 PREFIX = "skylane"
 
 
@@ -91,3 +93,25 @@ def route_commands_selector(net: str) -> str:
 def last_segment(key: str, index: int) -> str:
     """The ``index``-th ``/``-separated chunk of a concrete key (negative counts from the end)."""
     return str(key).split("/")[index]
+
+
+def zenoh_reason(message: str) -> str:
+    """Zenoh's error message on one line, without its Rust source locations.
+
+    ``message`` is ``str()`` of a ``zenoh.ZError``; both transports (ground, onboard) print it
+    in their one-line errors.
+    """
+    text = message
+    m = re.search(r'msg: "((?:[^"\\]|\\.)*)"', text)
+    if m:
+        where = re.search(r"line: (\d+), column: (\d+)", text)
+        text = m.group(1).replace('\\"', '"')
+        if where:
+            text += f" (line {where.group(1)}, column {where.group(2)})"
+    else:
+        pest = re.search(r"-->\s*(\d+):(\d+)", text)
+        expected = re.search(r"=\s*([^\n]+)", text)
+        if pest and expected:  # a JSON5 syntax error, drawn over several lines
+            text = f"line {pest.group(1)}, column {pest.group(2)}: {expected.group(1)}"
+    text = re.sub(r"\s+at /\S+?\.rs:\d+\.?", "", text)
+    return " ".join(text.split()).rstrip(".")
