@@ -16,10 +16,28 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
-from typing import Protocol
+from dataclasses import dataclass
 
 from sitl import models
+from sitl.autopilot_types import (
+    FORCE_ARM_MAGIC,
+    Ack,
+    CommandRequest,
+    MessageInterval,
+    MissionCount,
+    MissionRequestList,
+    ParamRequestList,
+    ParamRequestRead,
+    ParamSetRequest,
+    PositionTarget,
+    Reply,
+    Request,
+    RequestDataStream,
+    SendMessage,
+    SetModeRequest,
+    StatusText,
+    StreamControl,
+)
 from sitl.flavours import (
     ARDUPILOT_STREAM_GROUPS,
     DATA_STREAM_GROUPS,
@@ -40,175 +58,6 @@ from sitl.params import ParamTable, ParamType, ParamValue, decode_bytewise, enco
 from sitl.swarm import Swarm
 
 log = logging.getLogger(__name__)
-
-FORCE_ARM_MAGIC = 21196.0  # MAV_CMD_COMPONENT_ARM_DISARM param2: skip checks
-
-
-# ---------------------------------------------------------------- requests (decoded MAVLink)
-@dataclass(frozen=True)
-class CommandRequest:
-    """COMMAND_LONG (``frame`` None) or COMMAND_INT.
-
-    ``params`` are param1..param4; ``x``, ``y``, ``z`` are param5..7 (COMMAND_INT: x, y as
-    sent, degE7 or local). ``pos_enu_m`` is the (x, y) location in the SITL's ENU frame
-    when the command carries a latitude and longitude (mavlink_io converts it).
-    """
-
-    command: int
-    params: tuple[float, float, float, float]
-    x: float = 0.0
-    y: float = 0.0
-    z: float = 0.0
-    frame: int | None = None
-    pos_enu_m: tuple[float, float] | None = None
-    source_system: int = 255
-    source_component: int = 0
-
-    def param(self, k: int) -> float:
-        """param1..param7 (COMMAND_LONG numbering)."""
-        return (*self.params, self.x, self.y, self.z)[k - 1]
-
-
-@dataclass(frozen=True)
-class SetModeRequest:
-    """The SET_MODE message (deprecated, still used by MAVProxy)."""
-
-    base_mode: int
-    custom_mode: int
-
-
-@dataclass(frozen=True)
-class PositionTarget:
-    """SET_POSITION_TARGET_LOCAL_NED or _GLOBAL_INT.
-
-    Local frames carry ``position`` (x, y, z) as sent; global frames carry ``pos_enu_m``
-    (the SITL ENU position mavlink_io computed, z from the message's altitude frame).
-    Velocities and accelerations are NED (body frames: forward, right, down).
-    """
-
-    frame: int
-    type_mask: int
-    position: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    acceleration: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    yaw_rad: float = 0.0
-    yaw_rate_rps: float = 0.0
-    pos_enu_m: tuple[float, float, float] | None = None
-
-    @property
-    def global_frame(self) -> bool:
-        return self.pos_enu_m is not None or self.frame in (0, 3, 5, 6, 10, 11)
-
-    def uses(self, bits: int) -> bool:
-        """True if none of ``bits`` is set in type_mask (the field is not ignored)."""
-        return not (self.type_mask & bits)
-
-
-POS_IGNORE, VEL_IGNORE, ACC_IGNORE = 0b111, 0b111000, 0b111000000
-FORCE_SET, YAW_IGNORE, YAW_RATE_IGNORE = 0b1000000000, 0b10000000000, 0b100000000000
-
-
-@dataclass(frozen=True)
-class ParamRequestList:
-    pass
-
-
-@dataclass(frozen=True)
-class ParamRequestRead:
-    name: str
-    index: int
-
-
-@dataclass(frozen=True)
-class ParamSetRequest:
-    name: str
-    value: float  # as received (PX4 integer parameters: bytewise)
-    type: int
-
-
-@dataclass(frozen=True)
-class RequestDataStream:
-    stream_id: int
-    rate_hz: int
-    start: bool
-
-
-@dataclass(frozen=True)
-class MissionRequestList:
-    mission_type: int = 0
-
-
-Request = (
-    CommandRequest
-    | SetModeRequest
-    | PositionTarget
-    | ParamRequestList
-    | ParamRequestRead
-    | ParamSetRequest
-    | RequestDataStream
-    | MissionRequestList
-)
-
-
-# ---------------------------------------------------------------- replies (to encode)
-@dataclass(frozen=True)
-class Ack:
-    command: int
-    result: Result
-    target_system: int = 0
-    target_component: int = 0
-
-
-@dataclass(frozen=True)
-class SendMessage:
-    """Send one message of this id now (built from the vehicle's state)."""
-
-    msg: Msg
-
-
-@dataclass(frozen=True)
-class MessageInterval:
-    msg_id: int
-    interval_us: int
-
-
-@dataclass(frozen=True)
-class StatusText:
-    severity: Severity
-    text: str
-
-
-@dataclass(frozen=True)
-class MissionCount:
-    count: int
-    mission_type: int
-    target_system: int = 0
-    target_component: int = 0
-
-
-Reply = Ack | SendMessage | ParamValue | MessageInterval | StatusText | MissionCount
-
-
-class StreamControl(Protocol):
-    """Where message intervals live (the server's vectorised schedule, or a dict in tests)."""
-
-    def set_interval(self, msg: Msg, interval_s: float) -> None:
-        """Send ``msg`` every ``interval_s`` seconds (math.inf: never)."""
-
-    def interval(self, msg: Msg) -> float: ...
-
-
-class DictStreams:
-    """A StreamControl in a dict (tests, single vehicles)."""
-
-    def __init__(self) -> None:
-        self.intervals: dict[Msg, float] = {}
-
-    def set_interval(self, msg: Msg, interval_s: float) -> None:
-        self.intervals[msg] = interval_s
-
-    def interval(self, msg: Msg) -> float:
-        return self.intervals.get(msg, math.inf)
 
 
 @dataclass(frozen=True)
@@ -638,94 +487,3 @@ class Autopilot:
                 self.params.set(name, float(rate))
                 for msg in ARDUPILOT_STREAM_GROUPS.get(group, ()):
                     self.streams.set_interval(msg, 1.0 / rate if rate > 0 else math.inf)
-
-
-@dataclass
-class FixedWingNav:
-    """Guidance helpers for a fixed-wing (ENU, m): loiter circles, go-to, line following."""
-
-    swarm: Swarm
-    i: int
-    bank_limit_rad: float = math.radians(45.0)
-    extra: dict[str, float] = field(default_factory=dict)
-
-    def max_lat_accel(self) -> float:
-        return models.G_MPS2 * math.tan(self.bank_limit_rad)
-
-    def loiter(
-        self,
-        center: tuple[float, float],
-        radius_m: float,
-        alt_m: float,
-        ccw: bool,
-        airspeed_mps: float,
-        alt_rate_mps: float | None = None,
-    ) -> None:
-        pos = self.swarm.pos_enu_m[self.i]
-        self.swarm.set_fixed_wing(
-            self.i,
-            airspeed_mps=airspeed_mps,
-            course_enu_rad=loiter_course((pos[0], pos[1]), center, radius_m, ccw),
-            max_lat_accel_mps2=self.max_lat_accel(),
-            alt_m=alt_m,
-            alt_rate_mps=alt_rate_mps,
-        )
-
-    def goto(
-        self,
-        target: tuple[float, float],
-        alt_m: float,
-        airspeed_mps: float,
-        alt_rate_mps: float | None = None,
-    ) -> float:
-        """Head for ``target``; returns the horizontal distance left (m)."""
-        pos = self.swarm.pos_enu_m[self.i]
-        dx, dy = target[0] - pos[0], target[1] - pos[1]
-        self.swarm.set_fixed_wing(
-            self.i,
-            airspeed_mps=airspeed_mps,
-            course_enu_rad=math.atan2(dy, dx),
-            max_lat_accel_mps2=self.max_lat_accel(),
-            alt_m=alt_m,
-            alt_rate_mps=alt_rate_mps,
-        )
-        return math.hypot(dx, dy)
-
-    def follow_line(
-        self,
-        point: tuple[float, float],
-        direction_rad: float,
-        alt_m: float,
-        airspeed_mps: float,
-        lookahead_m: float = 40.0,
-    ) -> None:
-        pos = self.swarm.pos_enu_m[self.i]
-        c, s = math.cos(direction_rad), math.sin(direction_rad)
-        left_m = c * (pos[1] - point[1]) - s * (pos[0] - point[0])
-        course = direction_rad - math.atan(left_m / lookahead_m)
-        self.swarm.set_fixed_wing(
-            self.i,
-            airspeed_mps=airspeed_mps,
-            course_enu_rad=course,
-            max_lat_accel_mps2=self.max_lat_accel(),
-            alt_m=alt_m,
-        )
-
-
-def loiter_course(
-    pos: tuple[float, float], center: tuple[float, float], radius_m: float, ccw: bool
-) -> float:
-    """Course (rad, ENU) onto and around a circle: a vector field of tangent and radial parts.
-
-    Far outside the circle it heads almost straight for it, on the circle it flies the
-    tangent (counter-clockwise if ``ccw``), inside it turns outward.
-    """
-    dx, dy = pos[0] - center[0], pos[1] - center[1]
-    dist = math.hypot(dx, dy)
-    if dist < 1e-6:
-        return 0.0
-    ux, uy = dx / dist, dy / dist
-    tx, ty = (-uy, ux) if ccw else (uy, -ux)
-    w = max(-1.0, min(1.0, (dist - radius_m) / (0.5 * max(radius_m, 1.0))))
-    k = 1.0 - 0.9 * abs(w)
-    return math.atan2(ty * k - uy * w, tx * k - ux * w)

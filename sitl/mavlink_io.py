@@ -25,7 +25,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from pymavlink.generator import mavcrc
 
 from protocols.mavlink_signing import IFLAG_SIGNED
-from sitl.autopilot import (
+from sitl.autopilot_types import (
     Ack,
     CommandRequest,
     MessageInterval,

@@ -22,7 +22,8 @@ from pathlib import Path
 import numpy as np
 
 from protocols.faults import FaultConfig
-from sitl.autopilot import Autopilot, AutopilotConfig, Reply, SendMessage, StatusText
+from sitl.autopilot import Autopilot, AutopilotConfig
+from sitl.autopilot_types import Reply, SendMessage, StatusText
 from sitl.clock import FixedStepper, RealtimeClock
 from sitl.firmware import make_autopilot
 from sitl.flavours import STREAMABLE, Flavour, Msg, Severity
