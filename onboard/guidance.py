@@ -21,6 +21,7 @@ from protocols.frames import (
 )
 from protocols.kinematics import FixedWingLimits, to_fixed_wing
 from protocols.link import FloatArray, Link
+from protocols.potentials import wall_planes
 
 
 @dataclass(frozen=True)
@@ -30,8 +31,8 @@ class GuidanceConfig:
     ``lead_s``: setpoints are the state ``lead_s`` ahead under u (speed v + a lead_s, course
     theta + omega lead_s, ...), so that the autopilot's own loops deliver about u.
     ``limits`` are the fixed-wing limits of the kinematics conversion (None for multicopters).
-    The entering law steers toward the link axis at ``enter_lateral_gain_per_s`` and tracks the
-    resulting velocity with ``enter_gain_per_s``.
+    The entering law steers into the set A (where the walls exert nothing) at
+    ``enter_lateral_gain_per_s`` and tracks the resulting velocity with ``enter_gain_per_s``.
     """
 
     lead_s: float = 1.0
@@ -173,13 +174,18 @@ def protocol_acceleration(
 def entering_acceleration(
     q_m: FloatArray, p_mps: FloatArray, link: Link, cfg: GuidanceConfig
 ) -> FloatArray:
-    """Steer toward the link axis (through the origin along v_hat) at the link's speed.
+    """Fly v_hat, steering laterally into the set A (every wall at least d_hat_b away).
 
-    Assumes the link origin lies on the tube's axis, as in every example document.
+    A vehicle already in A keeps its lane: steering every entrant onto the link axis (as this
+    law did before) brought vehicles side by side at the entrance to within r* of each other
+    downstream, and so into each other's potential, for no reason the protocol gives. The
+    lateral target is the nearest point of A for a tube whose walls are pairwise orthogonal
+    or parallel (every example link); for other polygons it moves toward A all the same.
     """
-    x_hat = link.v_hat_mps / link.speed_hat_mps
-    lateral = q_m - x_hat * float(x_hat @ q_m)
-    correction = -cfg.enter_lateral_gain_per_s * lateral
+    unit, offsets = wall_planes(link)
+    short = np.maximum(link.d_hat_b_m - (offsets - unit @ q_m), 0.0)  # m inside each wall's range
+    into_a = -(short @ unit)  # the displacement into A (walls are parallel to v_hat: lateral)
+    correction = cfg.enter_lateral_gain_per_s * into_a
     norm = float(np.linalg.norm(correction))
     cap = 0.8 * link.speed_hat_mps  # keep the along-link component positive
     if norm > cap:

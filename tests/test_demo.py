@@ -98,22 +98,26 @@ def test_beats_pace_to_the_slowest(tmp_path: Path) -> None:
 
 
 def test_entry_prediction_integrates_the_entering_law() -> None:
-    link = load_link(ROOT / "examples" / "paper-link.json")
+    link = load_link(ROOT / "examples" / "paper-link.json")  # walls |y|, |z| <= 40, d_hat_b 20
     cfg = GuidanceConfig()
-    q0, p0 = np.array([-100.0, 15.0, 0.0]), np.array([10.0, 0.0, 0.0])
+    # outside the set A (|y| <= 20): steered into it, a closed-form check of the lateral
+    # linear system e'' = g (-l e - e'), e = y - 20, g = 0.3, l = 0.05, e(0) = 10, e'(0) = 0
+    q0, p0 = np.array([-100.0, 30.0, 0.0]), np.array([10.0, 0.0, 0.0])
     q, p, t = predict_entry(q0, p0, link, cfg, dt_s=0.01)
     assert q[0] == pytest.approx(0.0, abs=0.15)
     assert t == pytest.approx(10.0, rel=0.05)
-    # the law steers toward the axis: a closed-form check of the lateral linear system
-    # y'' = g (-l y - y'), g = 0.3, l = 0.05, y(0) = 15, y'(0) = 0
     g, lat = cfg.enter_gain_per_s, cfg.enter_lateral_gain_per_s
     r = np.roots([1.0, g, g * lat])
-    a = 15.0 * r[1] / (r[1] - r[0])
-    y_t = a * np.exp(r[0] * t) + (15.0 - a) * np.exp(r[1] * t)
-    assert q[1] == pytest.approx(float(np.real(y_t)), abs=0.1)
+    a = 10.0 * r[1] / (r[1] - r[0])
+    e_t = a * np.exp(r[0] * t) + (10.0 - a) * np.exp(r[1] * t)
+    assert q[1] - 20.0 == pytest.approx(float(np.real(e_t)), abs=0.1)
     u = entering_acceleration(q, p, link, cfg)
-    assert u[1] > 0  # still steering toward y = 0 from y < 15... and never past it
-    assert 0 < q[1] < 15.0
+    assert p[1] < 0 < u[1]  # still moving toward A from y > 20, braking: never past its edge
+    assert 20.0 < q[1] < 30.0
+    # inside A it keeps its lane: side-by-side entrants are not brought together
+    q1, p1, _ = predict_entry(np.array([-100.0, 15.0, -3.0]), p0, link, cfg, dt_s=0.01)
+    np.testing.assert_allclose(q1[1:], [15.0, -3.0], atol=1e-12)
+    np.testing.assert_allclose(p1, p0, atol=1e-12)
 
 
 def test_the_report_counts_entries_exits_and_merges_violations() -> None:
