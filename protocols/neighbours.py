@@ -34,6 +34,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -59,6 +60,16 @@ BLOCK_CANDIDATES = 14000
 """Candidate pairs expanded at once: large enough to amortise numpy's per-call cost, small
 enough that every temporary stays in the core's cache (measured at link densities: blocks
 of 1500-3000 vehicles, 10k-20k candidates, cost least per vehicle)."""
+
+
+_T = TypeVar("_T", bound=np.generic)
+
+
+def _gather(values: npt.NDArray[_T], index: IntArray) -> npt.NDArray[_T]:
+    """``values[index]`` without the bounds check (mode "clip"), for indices that the cell
+    list made itself and that are in range by construction (measured ~15 % cheaper; the
+    "raise" mode also buffers every ``out=``)."""
+    return np.take(values, index, mode="clip")
 
 
 @dataclass(frozen=True)
@@ -184,8 +195,8 @@ class CellList:
         hi[1:] = at
         hi[0] = pos + rc * s  # own column: up to r_cut above, vehicles after this one only
         hi += 1
-        np.take(self.start, lo[1:], out=lo[1:])
-        np.take(self.start, hi, out=hi)
+        np.take(self.start, lo[1:], out=lo[1:], mode="clip")
+        np.take(self.start, hi, out=hi, mode="clip")
         lo[0] = np.arange(a + 1, b + 1, dtype=np.intp)
         hi -= lo
         np.maximum(hi, 0, out=hi)
@@ -198,43 +209,43 @@ class CellList:
         # expand the runs slot by slot: the k-th vehicle of every run at least k + 1 long
         # (cheaper than np.repeat over 5 short runs per vehicle)
         live = np.flatnonzero(cnt_f > 0)
-        left = cnt_f[live]
+        left = _gather(cnt_f, live)
         total = int(left.sum())
         if total == 0:
             return None, 0
         j = np.empty(total, dtype=np.intp)
         i = np.empty(total, dtype=np.intp)
-        np.take(lo_f, live, out=j[: live.size])
-        np.take(vehicle, live, out=i[: live.size])
+        np.take(lo_f, live, out=j[: live.size], mode="clip")
+        np.take(vehicle, live, out=i[: live.size], mode="clip")
         at, k = live.size, 1
         while at < total:
             more = np.flatnonzero(left > k)
-            live, left = live[more], left[more]
+            live, left = _gather(live, more), _gather(left, more)
             end = at + live.size
-            np.take(lo_f, live, out=j[at:end])
+            np.take(lo_f, live, out=j[at:end], mode="clip")
             j[at:end] += k
-            np.take(vehicle, live, out=i[at:end])
+            np.take(vehicle, live, out=i[at:end], mode="clip")
             at, k = end, k + 1
-        dx = self.xs[i]
-        dx -= self.xs[j]
-        dy = self.ys[i]
-        dy -= self.ys[j]
-        dz = self.zs[i]
-        dz -= self.zs[j]
+        dx = _gather(self.xs, i)
+        dx -= _gather(self.xs, j)
+        dy = _gather(self.ys, i)
+        dy -= _gather(self.ys, j)
+        dz = _gather(self.zs, i)
+        dz -= _gather(self.zs, j)
         r2 = dx * dx
         r2 += dy * dy
         r2 += dz * dz
         keep = np.flatnonzero(r2 < self.r_cut_m * self.r_cut_m)
         if keep.size == 0:
             return None, total
-        jk = j[keep]
+        jk = _gather(j, keep)
         blk = PairBlock(
-            i=i[keep],
+            i=_gather(i, keep),
             j=jk,
-            dx=dx[keep],
-            dy=dy[keep],
-            dz=dz[keep],
-            r2=r2[keep],
+            dx=_gather(dx, keep),
+            dy=_gather(dy, keep),
+            dz=_gather(dz, keep),
+            r2=_gather(r2, keep),
             lo=a,
             hi=b,
             top=int(jk.max()) + 1,
@@ -342,9 +353,9 @@ def build_cell_list(
         order = np.argsort(key.astype(np.uint16), kind="stable")
     else:
         order = np.argsort(key * n + np.arange(n, dtype=np.intp))
-    xyz = np.take(qt, order, axis=1)
+    xyz = np.take(qt, order, axis=1, mode="clip")
     ncell = nx * ny * nz
-    ks = key[order]
+    ks = _gather(key, order)
     start = np.zeros(ncell + 1, dtype=np.intp)
     np.cumsum(np.bincount(ks, minlength=ncell), out=start[1:])
     return CellList(r_cut, order, xyz, ks, start, origin, scale, ny, nz, s, block_candidates)

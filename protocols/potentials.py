@@ -166,8 +166,8 @@ def pair_weight(r2_m2: ArrayLike, link: Link, gradient: Gradient = "true") -> Fl
 def wall_acceleration(q_m: ArrayLike, link: Link) -> FloatArray:
     """Boundary term of the law: ``sum_n phi_b(d_in) A_n / |A_n|`` (points inward), (N, 3)."""
     unit, offsets = wall_planes(link)
-    x = offsets - np.asarray(q_m, dtype=np.float64) @ unit.T
-    x -= link.d_hat_b_m
+    x = np.asarray(q_m, dtype=np.float64) @ -unit.T
+    x += offsets - link.d_hat_b_m  # d_in - d_hat_b, one pass over (N, walls)
     np.minimum(x, 0.0, out=x)
     np.tanh(x, out=x)  # (a masked tanh is slower: it loses the SIMD loop)
     out: FloatArray = x @ unit
