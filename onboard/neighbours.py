@@ -164,3 +164,55 @@ class StateOrder:
         offsets.append(rx_s - t_stamp_s)
         dated = t_stamp_s + min(offsets)
         return min(max(dated, rx_s - self.max_extra_s), rx_s)
+
+
+@dataclass
+class SightingTally:
+    """Neighbour sightings received per ``source:id``, their gaps, and the steps without them.
+
+    The evidence that an executor hears the others (the runner logs :meth:`summary` every few
+    seconds): a neighbour missing there is one it never heard; ``missing`` counts the steps at
+    which a neighbour heard before was not in the table (so not in the potential field).
+    Times are the executor-clock times at which the runner drained the sightings, so a gap
+    also grows while the executor itself stalls; ``missing`` does not.
+    """
+
+    counts: dict[str, int] = field(default_factory=dict)
+    last_s: dict[str, float] = field(default_factory=dict)
+    gap_s: dict[str, float] = field(default_factory=dict)  # longest since the last summary
+    steps_n: dict[str, int] = field(default_factory=dict)  # steps since the last summary
+    missing_n: dict[str, int] = field(default_factory=dict)  # ... without it in the table
+
+    def add(self, observations: Iterable[NeighbourObservation], now_s: float) -> None:
+        """Count the sightings drained at ``now_s`` (executor clock, s)."""
+        arrived: dict[str, int] = {}
+        for obs in observations:
+            arrived[obs.key] = arrived.get(obs.key, 0) + 1
+        for key, n in arrived.items():
+            self.counts[key] = self.counts.get(key, 0) + n
+            last = self.last_s.get(key)
+            if last is not None:
+                self.gap_s[key] = max(self.gap_s.get(key, 0.0), now_s - last)
+            self.last_s[key] = now_s
+
+    def step(self, in_table: Iterable[str]) -> None:
+        """One executor step whose neighbour table held the ``source:id`` keys ``in_table``."""
+        present = set(in_table)
+        for key in self.counts:
+            self.steps_n[key] = self.steps_n.get(key, 0) + 1
+            if key not in present:
+                self.missing_n[key] = self.missing_n.get(key, 0) + 1
+
+    def summary(self, now_s: float) -> str:
+        """``zenoh:v2 n=412 gap 0.31 s age 0.05 s missing 0/50 steps, ...`` (keys sorted) or
+        ``none``: ``n`` counts every sighting so far, ``gap`` is the longest gap between two
+        and ``missing`` the steps without it in the table, both since the previous summary
+        (which this one starts afresh), ``age`` the time since the last sighting, s."""
+        parts = [
+            f"{key} n={self.counts[key]} gap {self.gap_s.get(key, 0.0):.2f} s "
+            f"age {now_s - self.last_s[key]:.2f} s "
+            f"missing {self.missing_n.get(key, 0)}/{self.steps_n.get(key, 0)} steps"
+            for key in sorted(self.counts)
+        ]
+        self.gap_s, self.steps_n, self.missing_n = {}, {}, {}
+        return ", ".join(parts) or "none"

@@ -39,6 +39,7 @@ from onboard.executor import (
 from onboard.failsafe import FailsafeConfig
 from onboard.guidance import GuidanceConfig
 from onboard.mavlink_io import EndpointError, MavlinkLink, parse_endpoint
+from onboard.neighbours import SightingTally
 from onboard.protocol_cache import Verifier, accept_unsigned, offer_from_bytes
 from onboard.types import AutopilotKind, Inputs, ModeRequest, Outputs, ProtocolOffer
 from onboard.zenoh_io import (
@@ -188,6 +189,12 @@ class Runner:
     )
     _seen_positions: int = 0
     _last_setpoint_s: float = -math.inf
+    # neighbour sightings heard (MAVLink and Zenoh), logged every tally_period_s of executor
+    # time at INFO: the record that this executor heard the other vehicles (tests/real)
+    tally: SightingTally = field(default_factory=SightingTally)
+    tally_period_s: float = 5.0
+    _last_tally_s: float = -math.inf
+    _step_gap_s: float = 0.0  # longest time between two steps since the last tally line
 
     def tick(self) -> Outputs:
         """One step: drain inputs, step, send commands, publish alerts and state."""
@@ -203,6 +210,9 @@ class Runner:
             neighbours += z_neighbours
             if z_seen is not None:
                 seen = (("zenoh", z_seen),)
+        self.tally.add(neighbours, now)
+        if now - self._last_tally_s >= self.tally_period_s:
+            self.log_tally(now)
         granted = self.zio.granted(now) if self.zio is not None else frozenset()
         inputs = Inputs(
             granted_links=granted,
@@ -221,6 +231,7 @@ class Runner:
         self._seen_positions = store.position_count
         previous_route = self.state.route
         self.state, out = step(self.state, inputs, now, self.config)
+        self.tally.step(self.state.neighbours.entries)
         if self.zio is not None and self.state.route != previous_route:
             self.zio.watch_links(self.state.route)
         sent = self.apply(out, now)
@@ -228,7 +239,10 @@ class Runner:
             self.latencies_s.append(time.perf_counter() - store.position_perf_s)
         self.last_out = out
         self.last_tick_s = now
-        self.last_tick_wall_s = self.watchdog_clock()
+        tick_wall_s = self.watchdog_clock()
+        if self.last_tick_wall_s > 0:
+            self._step_gap_s = max(self._step_gap_s, tick_wall_s - self.last_tick_wall_s)
+        self.last_tick_wall_s = tick_wall_s
         # 10% slack: ticks at 20 Hz then publish every other one, a steady 10 Hz
         if now - self.last_state_pub_s >= 0.9 / self.cfg.state_rate_hz:
             self.publish_state(now)
@@ -260,6 +274,15 @@ class Runner:
         for alert in out.alerts:
             log.warning("%s: alert %s: %s", self.cfg.vehicle, alert.kind, alert.reason)
         return sent
+
+    def log_tally(self, now: float) -> None:
+        """One INFO line of the neighbour sightings heard (:class:`SightingTally`) and of the
+        longest time between two steps since the line before (watchdog clock: a stall of
+        this process shows here, a silent neighbour only in its gap)."""
+        log.info("%s: neighbours heard: %s; steps up to %.2f s apart", self.cfg.vehicle,
+                 self.tally.summary(now), self._step_gap_s)  # fmt: skip
+        self._last_tally_s = now
+        self._step_gap_s = 0.0
 
     def publish_state(self, now: float) -> None:
         telemetry = self.mav.store.telemetry
@@ -312,6 +335,7 @@ class Runner:
                 # the step loop may wait up to 1 / rate_hz for telemetry: stop it at once
                 tg.create_task(self._cancel_on(stop, steps))
         finally:
+            self.log_tally(self.clock())
             self.hand_back("executor stopping", level=logging.WARNING)
 
     @staticmethod

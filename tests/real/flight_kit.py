@@ -3,12 +3,14 @@
 Each flight starts three real ArduPilot instances (``-I0..2``, ``--speedup 10``, scratch
 directories), arms them as soon as the firmware allows, takes them off (ArduPlane TAKEOFF
 mode, ArduCopter GUIDED + NAV_TAKEOFF) and hands each to its own ``skylane onboard``
-subprocess (``--mavlink udpin`` on the instance's ``--serial0``, ``--clock autopilot
---speedup 10``, a ``--zenoh-listen`` endpoint of its own), with one
-``skylane ground`` subprocess broadcasting the link over Zenoh on tcp/127.0.0.1 (scouting
-off). The planes enter 20 simulated seconds apart. This test watches every vehicle on its own
-MAVLink link (``--serial1``) and the Zenoh states and alerts. One flight per airframe is shared
-by the checks (module fixtures); every process is killed in the fixtures' ``finally``.
+subprocess (``--mavlink udpin`` on the instance's ``--serial0``, ``--clock autopilot``,
+``--zenoh-connect`` only: a Zenoh client), with one ``skylane ground`` subprocess
+broadcasting the link over Zenoh on tcp/127.0.0.1 (scouting off) and routing the vehicles'
+states between its clients. The planes enter 20 simulated seconds apart, the copters
+together. This test watches every vehicle on its own MAVLink link (``--serial1``) and the
+Zenoh states and alerts, and reads from each executor's log what it heard of the others
+(neighbour_log). One flight per airframe is shared by the checks (module fixtures); every
+process is killed in the fixtures' ``finally``.
 """
 
 from __future__ import annotations
@@ -33,8 +35,10 @@ from ardupilot_kit import (
     free_tcp_port,
     wait_for,
 )
+from neighbour_log import check_heard
+from sim_pacer import Pacer
 
-from protocols import load_link
+from protocols import load_link, topics
 from protocols.frames import geodetic_to_link
 from protocols.geometry import inside_tube
 from protocols.link import Link
@@ -99,17 +103,15 @@ def _kill(proc: subprocess.Popen[bytes]) -> None:
 
 
 def _onboard(
-    name: str, ap: ArduPilot, zport: int, log: Path, *extra: str
+    name: str, ap: ArduPilot, zport: int, log: Path, *extra: str, speedup: float = FLIGHT_SPEEDUP
 ) -> subprocess.Popen[bytes]:
     cmd = [*SKYLANE, "-v", "onboard", "--mavlink", f"udpin://127.0.0.1:{ap.serial0_port}",
-           "--vehicle", name, "--network", "skylane-real", "--speedup", f"{FLIGHT_SPEEDUP:g}",
+           "--vehicle", name, "--network", "skylane-real", "--speedup", f"{speedup:g}",
            "--clock", "autopilot", "--rate-hz", "50", *extra]  # fmt: skip
     if zport:
-        # a listen endpoint of its own: Zenoh peers that only connect to the ground never
-        # get each other's states (the ground does not route between peers, measured); with
-        # one, gossip scouting connects the executors to each other
-        cmd += ["--zenoh-connect", f"tcp/127.0.0.1:{zport}",
-                "--zenoh-listen", f"tcp/127.0.0.1:{free_tcp_port()}"]  # fmt: skip
+        # connect only: the executor is then a Zenoh client of the ground, which routes the
+        # other vehicles' states to it (onboard.zenoh_io.make_config; check_neighbours_heard)
+        cmd += ["--zenoh-connect", f"tcp/127.0.0.1:{zport}"]
     return _popen(cmd, log)
 
 
@@ -143,9 +145,21 @@ def _boot_at(samples: list[Sample], wall_s: float) -> float:
 
 def _fly(
     tmp: Path, firmware: Path, vehicle: str, link_file: Path, homes: list[tuple[float, float]],
-    stagger_s: float, alt_m: float, *, provoke: bool = False,
+    stagger_s: float, alt_m: float, *, provoke: bool = False, together: bool = False,
+    flight_speedup: float = FLIGHT_SPEEDUP, pace: bool = False,
 ) -> Any:  # fmt: skip
-    """Generator body of the flight fixtures: yields the Flight, cleans up after."""
+    """Generator body of the flight fixtures: yields the Flight, cleans up after.
+
+    The SITLs fly at ``flight_speedup`` (the executors' ``--speedup``) from the first
+    take-off on (planes) or from the hand-over on (copters). Planes are handed over one by
+    one, ``stagger_s`` apart, each to an executor started then with its route from the
+    ground. ``together`` (copters): every executor is started first, without a route, and
+    once each has published its state the ground is asked for all their routes at once
+    (:func:`assign_routes`), so that they set off together: executors started one after
+    another came up 0.5-1.5 s of wall time apart on this host, and at 10x a copter whose
+    executor came up last still hovered, unseen (its state is published by its executor),
+    for up to 15 simulated seconds while the one behind flew into it (0.12 m, measured).
+    ``pace``: from then on a :class:`sim_pacer.Pacer` keeps the SITLs on one simulated time."""
     t_start = time.monotonic()
     link = load_link(link_file)
     home_alt = link.origin.alt_m - alt_m
@@ -153,6 +167,7 @@ def _fly(
     aps: list[ArduPilot] = []
     procs: list[subprocess.Popen[bytes]] = []
     session = None
+    pacer: Pacer | None = None
     flight = Flight(link, aps)
     try:
         for k, (e, n) in enumerate(homes):
@@ -170,19 +185,31 @@ def _fly(
                 ap.disarm()
             else:
                 ap.takeoff(alt_m, 120)
-        for ap in aps:
-            ap.set_speedup(FLIGHT_SPEEDUP)
+        set_speedups(aps, flight_speedup)
         zport = free_tcp_port()
-        routes = tmp / "routes.json"
-        routes.write_text(json.dumps({f"v{ap.sysid}": [link.link_id] for ap in aps}))
-        ground_cmd = [*SKYLANE, "ground", "--network", str(link_file), "--routes", str(routes),
+        ground_cmd = [*SKYLANE, "ground", "--network", str(link_file),
                       "--zenoh-listen", f"tcp/127.0.0.1:{zport}", "--no-view",
                       "--lambda-trials", "1"]  # fmt: skip
+        if not together:  # the ground routes each vehicle from the start
+            routes = tmp / "routes.json"
+            routes.write_text(json.dumps({f"v{ap.sysid}": [link.link_id] for ap in aps}))
+            ground_cmd += ["--routes", str(routes)]
         procs.append(_popen(ground_cmd, tmp / "ground.log"))
         wait_for(lambda: "serving" in (tmp / "ground.log").read_text(), 60, "ground serving")
         session, _subs = _observe(zport, flight)
         started = 0.0  # boot time of the previous vehicle's takeoff
-        for k, ap in enumerate(aps):
+        for ap in aps if together else []:
+            name = f"v{ap.sysid}"
+            flight.logs[name] = tmp / f"onboard-{name}.log"
+            procs.append(_onboard(name, ap, zport, flight.logs[name], speedup=flight_speedup))
+        if together:
+            names = flight.names()
+            wait_for(lambda: {d["vehicle"] for d in list(flight.states)} >= set(names), 60,
+                     "every executor publishing its state")  # fmt: skip
+            assign_routes(session, link.network, names, [link.link_id])
+        if pace:
+            pacer = Pacer(aps, flight_speedup).start()
+        for k, ap in enumerate([] if together else aps):
             if k and stagger_s:  # takeoffs (and so entries) stagger_s apart
                 prev, t_prev = aps[k - 1], started
                 wait_for(lambda p=prev, t=t_prev: p.g.latest().boot_s >= t + stagger_s,
@@ -192,13 +219,17 @@ def _fly(
                 ap.takeoff(alt_m, 120)
             name = f"v{ap.sysid}"
             flight.logs[name] = tmp / f"onboard-{name}.log"
-            procs.append(_onboard(name, ap, zport, flight.logs[name]))
+            procs.append(_onboard(name, ap, zport, flight.logs[name], speedup=flight_speedup))
         names = flight.names()
         wait_for(lambda: set(flight.following_wall_s) == set(names), 120, "all FOLLOWING")
         last = aps[-1]
         t_last = _boot_at(last.g.series(), flight.following_wall_s[names[-1]])
         wait_for(lambda: last.g.latest().boot_s >= t_last + SETTLE_S + CHECK_S, 120, "flight")
         flight.end_wall_s = time.monotonic()
+        if pacer is not None:
+            pacer.stop()
+            flight.metrics["pacer"] = {"max_lead_s": round(pacer.max_lead_s, 2),
+                                       "param_sets": pacer.sets}  # fmt: skip
         flight.end_logs = {name: flight.log(name) for name in names}
         for ap in aps:  # kept beside the logs for a post-mortem
             ss = ap.g.series()
@@ -223,12 +254,44 @@ def _fly(
         flight.wall_s = time.monotonic() - t_start
         yield flight
     finally:
+        if pacer is not None:
+            pacer.stop()
         for p in procs:
             _kill(p)
         if session is not None:
             session.close()
         for ap in aps:
             ap.stop()
+
+
+def assign_routes(
+    session: Any, network: str, vehicles: list[str], links: list[str], timeout_s: float = 5.0
+) -> None:
+    """Ask the ground for every vehicle's route at once (its route command, one query each,
+    all sent before any reply is read), so that the routes go out within milliseconds."""
+    payload = json.dumps({"links": links}).encode()
+    pending = [(v, session.get(topics.route_command_key(network, v), payload=payload,
+                               timeout=timeout_s)) for v in vehicles]  # fmt: skip
+    for vehicle, replies in pending:
+        docs = [json.loads(r.ok.payload.to_bytes()) for r in replies if r.ok is not None]
+        assert docs and docs[0].get("ok"), f"the ground did not route {vehicle}: {docs}"
+
+
+def set_speedups(aps: list[ArduPilot], speedup: float, timeout_s: float = 10.0) -> None:
+    """SIM_SPEEDUP of every instance at once (one after the other would let the first ones
+    run ahead in simulated time while the rest wait for their PARAM_VALUE)."""
+    for ap in aps:
+        ap.g.params.pop("SIM_SPEEDUP", None)
+
+    def done() -> bool:
+        pending = [ap for ap in aps if abs(ap.g.params.get("SIM_SPEEDUP", -1.0) - speedup) > 1e-4]
+        for ap in pending:
+            ap.g.send(ap.g.mav.param_set_encode(ap.sysid, 1, b"SIM_SPEEDUP", speedup, 9))
+        return not pending
+
+    wait_for(done, timeout_s, f"SIM_SPEEDUP {speedup:g} on every instance", poll_s=0.2)
+    for ap in aps:
+        ap.speedup = speedup
 
 
 def _enu(samples: list[Sample], link: Link) -> np.ndarray:
@@ -299,7 +362,16 @@ def check_separation(flight: Flight) -> float:
                 q = _enu(series[sysid], flight.link)
                 pos.append(np.stack([np.interp(grid, t, q[:, k]) for k in range(3)], axis=1))
             least = min(least, float(np.min(np.linalg.norm(pos[0] - pos[1], axis=1))))
-    flight.metrics["separation"] = {"min_m": round(least, 1)}
+    # how far apart the simulations' times drifted over the same span (they share no clock)
+    t_lo = max(flight.following_wall_s.values())
+    grid = np.arange(t_lo, flight.end_wall_s, 0.05)
+    boots = []
+    for ss in series.values():
+        boot = np.interp(grid, [s.wall_s for s in ss], [s.boot_s for s in ss])
+        boots.append(boot - boot[0])
+    spread = np.ptp(np.array(boots), axis=0) if grid.size else np.zeros(1)
+    flight.metrics["separation"] = {"min_m": round(least, 1),
+                                    "sim_skew_max_s": round(float(spread.max()), 2)}  # fmt: skip
     assert least >= flight.link.d_min_m, f"separation {least:.2f} m < d_min"
     return least
 
@@ -319,3 +391,11 @@ def check_no_failsafe_and_refusals_reported(flight: Flight) -> None:
         assert "FAILSAFE" not in log, log[-2000:]
         refused = refusal_lines(log)
         assert not refused, refused  # the adapters clamp into what the firmware accepts
+
+
+def check_neighbours_heard(flight: Flight) -> dict[str, dict[str, float]]:
+    """Every executor heard every other one over Zenoh while FOLLOWING, never so rarely that
+    it dropped out of its neighbour table (neighbour_log.check_heard); numbers in metrics."""
+    heard = check_heard({name: flight.end_logs[name] for name in flight.names()})
+    flight.metrics["heard"] = {f"{n}_{k}": v for n, m in heard.items() for k, v in m.items()}
+    return heard

@@ -228,6 +228,7 @@ class Flight:
     watchers: list[GcsWatcher] = field(default_factory=list)
     gcs: GcsLink = field(default_factory=GcsLink)
     onboards: dict[int, subprocess.Popen[bytes]] = field(default_factory=dict)
+    session: Any = None  # a Zenoh session for the ground's route commands (route())
     speed_factor: float = px4_kit.SPEED_FACTOR  # the last started instance's (the executors')
 
     @property
@@ -254,16 +255,52 @@ class Flight:
         self.watchers.append(GcsWatcher(self.gcs, instance))
 
     def hand_over(self, instance: int, extra: tuple[str, ...] = ()) -> None:
+        """Start the executor of ``instance`` with its route (it engages at once)."""
+        self.start_executor(instance, ("--route", self.link.link_id, *extra))
+
+    def start_executor(self, instance: int, extra: tuple[str, ...] = ()) -> None:
+        """Start the executor of ``instance``; without ``--route`` in ``extra`` it waits for
+        one from the ground (:meth:`route`), publishing its state meanwhile."""
         argv = [sys.executable, "-m", "skylane", "-v", "onboard",
                 "--mavlink", f"udpin://127.0.0.1:{px4_kit.API_PORT_BASE + instance}",
-                "--vehicle", f"px4-{instance}", "--network", self.link.network,
-                "--route", self.link.link_id, "--zenoh-connect", self.endpoint,
-                # its own listen endpoint, so that gossip connects the executors to each
-                # other (the ground does not route states between peers)
-                "--zenoh-listen", f"tcp/127.0.0.1:{free_tcp_port()}",
+                "--vehicle", self.vehicle(instance), "--network", self.link.network,
+                # connect only: a Zenoh client of the ground, which routes the other
+                # vehicles' states to it (onboard.zenoh_io.make_config; neighbour_log)
+                "--zenoh-connect", self.endpoint,
                 "--clock", "autopilot", "--speedup", f"{self.speed_factor:g}",
                 "--rate-hz", "50", *extra]  # fmt: skip
         self.onboards[instance] = _spawn(argv, self.tmp / f"onboard{instance}.log")
+
+    @staticmethod
+    def vehicle(instance: int) -> str:
+        return f"px4-{instance}"
+
+    def executor_up(self, instance: int) -> bool:
+        """Whether the executor has met its autopilot and the ground (its start-up log line)."""
+        path = self.tmp / f"onboard{instance}.log"
+        log = path.read_text(errors="replace") if path.exists() else ""
+        return any(f"{self.vehicle(instance)}: px4-{k} on udpin://" in log for k in ("mc", "fw"))
+
+    def wait_executors_up(self, timeout_s: float = 60.0) -> None:
+        """Until every started executor is up (:meth:`executor_up`); fails if one exits."""
+        deadline = time.monotonic() + timeout_s
+        while not all(self.executor_up(i) for i in self.onboards):
+            self.alive()
+            if time.monotonic() > deadline:
+                down = [i for i in self.onboards if not self.executor_up(i)]
+                logs = "\n".join(self.log(f"onboard{i}") for i in down)
+                raise AssertionError(f"executors {down} not up within {timeout_s} s:\n{logs}")
+            time.sleep(0.05)
+
+    def route(self, instance: int) -> None:
+        """Ask the ground to route ``instance`` through the link (its route command)."""
+        from ground.zenoh_io import open_session, send_route
+
+        if self.session is None:
+            self.session = open_session(connect=[self.endpoint])
+        reply = send_route(self.session, self.link.network, self.vehicle(instance),
+                           [self.link.link_id])  # fmt: skip
+        assert reply is not None and reply.get("ok"), f"the ground did not route: {reply}"
 
     def alive(self) -> None:
         """Fail with the logs if a child died."""
@@ -283,6 +320,8 @@ class Flight:
         return "\n".join(lines[-n:])
 
     def close(self) -> None:
+        if self.session is not None:
+            self.session.close()
         for proc in list(self.onboards.values()):
             px4_kit.kill_group(proc)
         for proc in self.procs:

@@ -33,6 +33,10 @@ SPEED_FACTOR = 10.0
 #: executor follows on the autopilot's clock (--clock autopilot).
 PX4_NICE = int(os.environ.get("SKYLANE_PX4_NICE", "10"))
 LOCK_PATH = Path("/tmp/skylane-px4-ports.lock")
+#: set on every instance: no ulog (the logger and its file writer took 11 % of a core per
+#: instance at speed factor 5, a sixth of its CPU; measured with SIH quads); the tests read
+#: the flight over MAVLink
+QUIET_PARAMS = {"SDLOG_MODE": -1.0}
 
 
 def px4_dir(firmware: Path) -> Path:
@@ -129,8 +133,8 @@ def start_px4(
 ) -> Px4Process:
     """Start ``px4 -d -i instance`` with the SIH ``model`` (sihsim_quadx | sihsim_airplane).
 
-    ``home`` is (lat deg, lon deg, alt m AMSL); ``params`` become PX4_PARAM_<name> variables
-    (rcS sets them after the airframe's defaults).
+    ``home`` is (lat deg, lon deg, alt m AMSL); ``params`` (over :data:`QUIET_PARAMS`) become
+    PX4_PARAM_<name> variables (rcS sets them after the airframe's defaults).
     """
     tree = layout(firmware, root / "px4")
     work = root / f"run{instance}"
@@ -144,7 +148,7 @@ def start_px4(
         PX4_HOME_LON=f"{home[1]:.7f}",
         PX4_HOME_ALT=f"{home[2]:.2f}",
     )
-    for name, value in (params or {}).items():
+    for name, value in {**QUIET_PARAMS, **(params or {})}.items():
         env[f"PX4_PARAM_{name}"] = f"{value:g}"
     log = (work / "px4.log").open("wb")
     proc = subprocess.Popen(

@@ -14,31 +14,37 @@ from flight_kit import (
     DATA,
     Flight,
     _fly,
+    check_neighbours_heard,
     check_no_failsafe_and_refusals_reported,
     check_separation,
     check_speed_and_tube,
 )
 
 pytestmark = [pytest.mark.real_autopilot, pytest.mark.timeout(300)]
+# the flight's speed-up: three SITLs share no clock, each runs as fast as it gets the CPU. At
+# 10x on this 2-core host they realised 7.4-9.3x in one flight, so their simulated times
+# drifted apart by seconds within seconds and, in the one world the copters share, a copter
+# whose SITL ran ahead flew into the one in front: the potential field then pushed them at
+# up to 8 m/s (3.2 m/s off v_hat, measured). At 5x, paced (sim_pacer.Pacer slows whichever
+# runs ahead), the three kept one time within 0.05-0.6 s (sim_skew_max_s in the printed
+# metrics); SKYLANE_REAL_COPTER_SPEEDUP overrides
+FLIGHT_SPEEDUP = float(os.environ.get("SKYLANE_REAL_COPTER_SPEEDUP", "5"))
 
 
 @pytest.fixture(scope="module")
 def copters(ardupilot_firmware: Path, tmp_path_factory: pytest.TempPathFactory) -> Any:
     yield from _fly(tmp_path_factory.mktemp("copters"), ardupilot_firmware, "copter",
                     DATA / "arducopter-link.json", [(20.0, 0.0), (5.0, 0.0), (-10.0, 0.0)],
-                    0.0, 20.0)  # fmt: skip
+                    0.0, 20.0, together=True, flight_speedup=FLIGHT_SPEEDUP, pace=True)  # fmt: skip
 
 
-@pytest.mark.skipif(
-    os.environ.get("SKYLANE_REAL_FLIGHTS") != "all",
-    reason="not reliable yet, so kept out of make test (SKYLANE_REAL_FLIGHTS=all flies it): "
-    "passed 3 of 5 CI rehearsals (worst speed error 0.07-0.08 m/s, least separation 7.6 m); "
-    "one run beside two fuzzers missed the speed check (1.22 and 3.17 m/s) and one on an idle "
-    "machine had two copters 0.12 m apart (speeds 0.07 m/s off v_hat): the homes are 15 m "
-    "apart, r* = 10.5 m, and the executors' mutual Zenoh states are unverified in this flight",
-)
 def test_arducopters_fly_the_link_at_v_hat_inside_the_tube_and_apart(copters: Flight) -> None:
-    check_speed_and_tube(copters)
-    check_no_failsafe_and_refusals_reported(copters)
-    least = check_separation(copters)
-    print(f"ArduCopter flight: {copters.wall_s:.1f} s wall, least separation {least:.1f} m")
+    failed = []  # every check runs, so that one run's log has all its numbers
+    for check in (check_speed_and_tube, check_no_failsafe_and_refusals_reported,
+                  check_neighbours_heard, check_separation):  # fmt: skip
+        try:
+            check(copters)
+        except AssertionError as exc:
+            failed.append(f"{check.__name__}: {exc}")
+    print(f"ArduCopter flight: {copters.wall_s:.1f} s wall, {copters.metrics}")
+    assert not failed, failed

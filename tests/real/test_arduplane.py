@@ -20,6 +20,7 @@ from flight_kit import (
     _fly,
     _kill,
     _onboard,
+    check_neighbours_heard,
     check_no_failsafe_and_refusals_reported,
     check_separation,
     check_speed_and_tube,
@@ -96,3 +97,4 @@ def test_three_arduplanes_20_s_apart_keep_separation(planes: Flight) -> None:
                planes.aps]  # fmt: skip
     assert len(entries) == 3
     print(f"least separation {least:.1f} m")
+    check_neighbours_heard(planes)  # each executor heard the two others over Zenoh

@@ -4,7 +4,8 @@ The link (tests/data/real/px4-fw-link.json: v_hat 12 m/s east, walls |y| <= 120 
 |z| <= 40 m about an origin 25 m above PX4's home, entrance x >= 150 m) is one the airframe
 can fly: its envelope is FW_AIRSPD_MIN..MAX 10..20 m/s (trim 15), but the SIH airplane
 reaches only ~12.5..13.9 m/s in level flight whatever the trim (measured, docs). After
-AUTO_TAKEOFF (25 m) and its loiter the airplane is handed to ``skylane onboard``; checks
+AUTO_TAKEOFF (25 m), once it heads in on its loiter, the airplane is handed to ``skylane
+onboard`` (started during the take-off without a route, then routed by the ground); checks
 after entry (past a settling time): course along the link axis within 5 deg, ground speed
 within 1.5 m/s of |v_hat|, inside the walls.
 """
@@ -16,8 +17,10 @@ import time
 from pathlib import Path
 
 import numpy as np
+import px4_flight
 import px4_kit
 import pytest
+from ardupilot_kit import wait_for
 from px4_flight import OFFBOARD, entered, flight, inside_walls, summary
 
 LINK = Path(__file__).resolve().parents[1] / "data" / "real" / "px4-fw-link.json"
@@ -39,6 +42,14 @@ def px4_firmware(firmware: Path) -> Path:
     return firmware
 
 
+def _heading_in(a: dict[str, np.ndarray]) -> bool:
+    """In its loiter, inside the walls' |y| and heading 20-90 deg south of the link axis."""
+    if not len(a["sim"]) or a["mode"][-1] != px4_flight.AUTO_LOITER:
+        return False
+    course_deg = float(np.degrees(np.arctan2(a["p"][-1, 1], a["p"][-1, 0])))
+    return -90.0 <= course_deg <= -20.0 and abs(float(a["q"][-1, 1])) <= 110.0
+
+
 @pytest.mark.timeout(150)
 def test_real_px4_airplane_flies_the_link_axis_at_v_hat(px4_firmware: Path, tmp_path: Path) -> None:
     t0 = time.monotonic()
@@ -48,8 +59,17 @@ def test_real_px4_airplane_flies_the_link_axis_at_v_hat(px4_firmware: Path, tmp_
         f.start_vehicle(0, "sihsim_airplane", (o.lat_deg, o.lon_deg, o.alt_m - TAKEOFF_ALT_M),
                         speed_factor=SPEED_FACTOR)  # fmt: skip
         w = f.watchers[0]
+        w.until(lambda t: bool(t.sim_s), 60.0, "telemetry on the GCS link")
+        f.start_executor(0)  # without a route: it comes up while the airplane takes off
         w.take_off(min_rel_alt_m=0.8 * TAKEOFF_ALT_M)
-        f.hand_over(0)
+        f.wait_executors_up()
+        # routed once the airplane, climbing out north into a clockwise loiter, has passed
+        # the top of its circle (y 127-137 m, outside the walls |y| <= 120) and heads south
+        # of east inside the walls: handed over at the top, or before it heading north, it
+        # crossed the entrance at y = 125-136 m (4 of 6 runs, measured); started only at the
+        # hand-over, the executor took 1-1.5 s of wall time to come up, which decided where
+        wait_for(lambda: _heading_in(w.arrays(link)), 60.0, "the airplane heading in")
+        f.route(0)
         deadline = time.monotonic() + 90.0
         while True:
             f.alive()

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import px4_kit
 import pytest
+from neighbour_log import check_heard
 from px4_flight import OFFBOARD, Flight, entered, flight, inside_walls, summary
 
 LINK = Path(__file__).resolve().parents[1] / "data" / "real" / "px4-mc-link.json"
@@ -59,6 +60,13 @@ def _fly(f: Flight, n: int, gap_s: float, speed_factor: float) -> list[dict[str,
     for i, home in enumerate(_homes((o.lat_deg, o.lon_deg, home_alt), n)):
         f.start_vehicle(i, "sihsim_quadx", home, params, speed_factor=speed_factor)
         f.watchers[i].take_off(min_rel_alt_m=0.9 * TAKEOFF_ALT_M)
+    # every executor first, without a route, then each routed by the ground at its time: an
+    # executor started at its hand-over took 1.5-10 s of wall time to come up beside three
+    # SIH instances, which stretched the 20 s between entries to 34-56 s of PX4 time, so
+    # that the first quad reached the exit before the last had flown FLY_S (measured)
+    for i in range(n):
+        f.start_executor(i)
+    f.wait_executors_up()
     tracks_done = [False] * n
     t_hand: list[float] = []
     deadline = time.monotonic() + 60.0 + 10.0 * n
@@ -68,7 +76,7 @@ def _fly(f: Flight, n: int, gap_s: float, speed_factor: float) -> list[dict[str,
         now0 = f.watchers[0].sim_now()
         k = len(t_hand)
         if k < n and (k == 0 or now0 >= t_hand[0] + k * gap_s):
-            f.hand_over(k)
+            f.route(k)
             t_hand.append(now0)
         # the whole track in the link frame once a second: converting it every poll
         # starved this process's GCS reader thread (6 MB queued on its socket, measured)
@@ -107,12 +115,13 @@ def _check_vehicle(i: int, a: dict[str, np.ndarray], f: Flight) -> dict[str, flo
     speed = np.linalg.norm(a["p"][settled], axis=1)
     v_hat = float(np.linalg.norm(link.v_hat_mps))
     err = np.abs(speed - v_hat)
-    assert err.max() <= 1.0, f"quad {i}: |speed - v_hat| up to {err.max():.2f} m/s"
-    return {
+    stats = {
         "speed_mean": round(float(speed.mean()), 2),
         "speed_err_max": round(float(err.max()), 2),
         "y_max": round(float(np.abs(a["q"][after, 1]).max()), 2),
     }
+    assert err.max() <= 1.0, f"quad {i}: |speed - v_hat| up to {err.max():.2f} m/s ({stats})"
+    return stats
 
 
 @pytest.mark.timeout(150)
@@ -125,21 +134,24 @@ def test_one_real_px4_quad_flies_the_link(px4_firmware: Path, tmp_path: Path) ->
 
 
 @pytest.mark.timeout(200)
-@pytest.mark.skipif(
-    os.environ.get("SKYLANE_REAL_FLIGHTS") != "all",
-    reason="not reliable on a shared 2-core host, so kept out of make test (SKYLANE_REAL_FLIGHTS"
-    "=all flies it): passed 1 of 4 runs after the fixes (d_min 7.4 m, worst speed error 0.91 "
-    "m/s, 54 s wall at load 11); the others failed at load 5-22: executors went 5 s and more "
-    "without a position while the test's reader of the same PX4s saw gaps <= 0.9 s ('position "
-    "telemetry 0.54-4.6 s old', 'HEARTBEAT lost'; suspected: three SIH instances of ~30 threads "
-    "each starve the executors, whose sockets overflow), or quads crawled at 2-3.5 m/s for 20 s "
-    "after entry (worst speed error 2.13 m/s)",
-)
 def test_three_real_px4_quads_enter_20_s_apart(px4_firmware: Path, tmp_path: Path) -> None:
     t0 = time.monotonic()
+    failed: list[str] = []  # every check runs, so that one run's log has all its numbers
     with flight(tmp_path, px4_firmware, LINK) as f:
         tracks = _fly(f, 3, 20.0, SPEED_THREE)
-        stats = [_check_vehicle(i, a, f) for i, a in enumerate(tracks)]
+        stats: list[dict[str, float] | str] = []
+        for i, a in enumerate(tracks):
+            try:
+                stats.append(_check_vehicle(i, a, f))
+            except AssertionError as exc:
+                stats.append(str(exc))
+                failed.append(str(exc))
+        logs = {f"px4-{i}": (f.tmp / f"onboard{i}.log").read_text(errors="replace")
+                for i in sorted(f.onboards)}  # fmt: skip
+        try:
+            check_heard(logs)
+        except AssertionError as exc:
+            failed.append(f"neighbours: {exc}")
         link = f.link
         # separation over a common wall-clock grid (each PX4 has its own boot clock)
         t_lo = max(a["wall"][0] for a in tracks)
@@ -149,6 +161,8 @@ def test_three_real_px4_quads_enter_20_s_apart(px4_firmware: Path, tmp_path: Pat
              for a in tracks]  # fmt: skip
         d_min = min(float(np.linalg.norm(q[i] - q[j], axis=1).min())
                     for i in range(3) for j in range(i + 1, 3))  # fmt: skip
-        assert d_min >= link.d_min_m, f"separation {d_min:.2f} m < d_min {link.d_min_m} m"
+        if d_min < link.d_min_m:
+            failed.append(f"separation {d_min:.2f} m < d_min {link.d_min_m} m")
     summary("px4 3 quads", wall_s=round(time.monotonic() - t0, 1), d_min_m=round(d_min, 2),
             per_vehicle=stats)  # fmt: skip
+    assert not failed, failed
