@@ -2,10 +2,11 @@
 
 The paper's experiment (Section 4): groups of M fixed-wings enter the link every T seconds
 at x = 0 and leave at x = 1000. Here every group appears airborne ``approach_m`` upstream of
-the entrance, side by side (``lane_m`` apart per member), flying at |v_hat| along the link,
-and waits (loitering in GUIDED) until the ground admits it; an admitted group enters at its
-slot. A vehicle that has left (``park_after_m`` past the exit) is parked on the ground far
-away so it no longer interacts; vehicles not yet due are parked there too.
+the entrance, side by side (``lane_m`` apart per member), flying at |v_hat| along the link
+(CRUISE, until its executors take over in GUIDED): the group asks for admission first and
+appears at its slot minus the time to the entrance, so that it enters at its slot. A vehicle
+that has left (``park_after_m`` past the exit) is parked on the ground far away so it no
+longer interacts; vehicles not yet due are parked there too.
 
 A :class:`Plan` is plain data (JSON round trip), written by the orchestrator into the run
 directory and read by the SITL, ground, executor-host and rogue processes.

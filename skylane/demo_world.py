@@ -3,8 +3,8 @@
 :class:`World` wraps a :class:`sitl.server.Sitl` (the same core in both modes: served over
 UDP in real time, or stepped in lockstep by ``--fast``). After every physics tick it
 
-* makes due vehicles appear upstream (airborne, armed, GUIDED: loitering where they are, as
-  ArduPlane does on entering GUIDED) and parks those ``park_after_m`` past the exit;
+* makes due vehicles appear upstream (airborne, armed, CRUISE: wings level at |v_hat| until
+  their executors take them into GUIDED) and parks those ``park_after_m`` past the exit;
 * samples the truth every ``sample_every`` ticks: positions and ground velocities of every
   vehicle inside the link, in the link frame, from the SITL's own state (not from any
   message), and keeps per-bin extremes: min pairwise separation, min/max speed, min wall
@@ -194,7 +194,11 @@ class World:
         ap = self.sitl.autopilots[index]
         ap.home_enu_m = (pos[0], pos[1], 0.0)
         ap.arm(now, force=True)
-        ap.request_mode(ap.flavour.mode("GUIDED"), now)  # loiters here until commanded
+        # CRUISE (wings level at AIRSPEED_CRUISE = |v_hat|, holding altitude) until its
+        # executor takes it into GUIDED: a GUIDED spawn loiters, and every moment the
+        # executor takes to engage turns it off the link's course (the rogue's script
+        # flies it from GUIDED)
+        ap.request_mode(ap.flavour.mode("GUIDED" if rogue is not None else "CRUISE"), now)
         self.active[index] = True
         self.truth.appeared[self.ids[index]] = now
 
