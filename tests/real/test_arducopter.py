@@ -1,4 +1,4 @@
-"""Real ArduCopters: three in a link sized for multicopters (tests/real/flight_kit.py)."""
+"""Real ArduCopters in a link sized for multicopters, one and then three (flight_kit.py)."""
 
 from __future__ import annotations
 
@@ -29,6 +29,20 @@ pytestmark = [pytest.mark.real_autopilot, pytest.mark.timeout(300)]
 # runs ahead), the three kept one time within 0.05-0.6 s (sim_skew_max_s in the printed
 # metrics); SKYLANE_REAL_COPTER_SPEEDUP overrides
 FLIGHT_SPEEDUP = float(os.environ.get("SKYLANE_REAL_COPTER_SPEEDUP", "5"))
+
+
+@pytest.fixture()
+def copter(ardupilot_firmware: Path, tmp_path: Path) -> Any:
+    """One copter alone (function scope: its instance is stopped before the three start)."""
+    yield from _fly(tmp_path, ardupilot_firmware, "copter", DATA / "arducopter-link.json",
+                    [(5.0, 0.0)], 0.0, 20.0, together=True,
+                    flight_speedup=FLIGHT_SPEEDUP)  # fmt: skip
+
+
+def test_one_arducopter_flies_the_link_at_v_hat_inside_the_tube(copter: Flight) -> None:
+    check_speed_and_tube(copter)
+    check_no_failsafe_and_refusals_reported(copter)
+    print(f"ArduCopter alone: {copter.wall_s:.1f} s wall, {copter.metrics}")
 
 
 @pytest.fixture(scope="module")
