@@ -22,6 +22,7 @@ from pathlib import Path
 from onboard.adapters import (
     ENVELOPE_PARAMS,
     EXECUTOR_COMMANDS,
+    STREAMS,
     Adapter,
     AdapterMemo,
     envelope_from_params,
@@ -53,6 +54,8 @@ from protocols.kinematics import FixedWingLimits
 from protocols.mavlink_signing import load_mavlink_key
 from protocols.signing import envelope_verifier
 from protocols.wire import VehicleState
+
+MAVLINK_MSG_ID_GLOBAL_POSITION_INT = 33
 
 log = logging.getLogger("skylane.onboard")
 
@@ -195,6 +198,12 @@ class Runner:
     tally_period_s: float = 5.0
     _last_tally_s: float = -math.inf
     _step_gap_s: float = 0.0  # longest time between two steps since the last tally line
+    # the telemetry streams are asked for again (idempotent) while fewer than half the
+    # asked-for positions arrive, checked every stream_check_s of the executor's clock: start
+    # sends each SET_MESSAGE_INTERVAL once, and on a lossy link a lost one leaves
+    # GLOBAL_POSITION_INT at the autopilot's ~1 Hz default, too slow to fly on
+    stream_check_s: float = 1.0
+    stream_requests_sent: int = 0
 
     def tick(self) -> Outputs:
         """One step: drain inputs, step, send commands, publish alerts and state."""
@@ -332,6 +341,7 @@ class Runner:
                 tg.create_task(self._heartbeats(stop))
                 steps = tg.create_task(self._steps(stop))
                 tg.create_task(self._watchdog(stop))
+                tg.create_task(self._streams(stop))
                 # the step loop may wait up to 1 / rate_hz for telemetry: stop it at once
                 tg.create_task(self._cancel_on(stop, steps))
         finally:
@@ -369,6 +379,30 @@ class Runner:
                 event.clear()
                 last_position_tick = time.monotonic()
             self.tick()
+
+    async def _streams(self, stop: asyncio.Event, poll_s: float = 0.1) -> None:
+        """Ask for the telemetry streams again while the position stream is slow.
+
+        Only the wanted streams (:func:`stream_requests` without a kind: every autopilot
+        accepts them, so a re-request never adds to a refusal count); PX4's turned-off
+        extras are asked for once, at start."""
+        wanted_hz = dict(STREAMS)[MAVLINK_MSG_ID_GLOBAL_POSITION_INT]
+        store = self.mav.store
+        t0, n0 = self.clock(), store.position_count
+        while not stop.is_set():
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(stop.wait(), poll_s)
+            now = self.clock()
+            if now - t0 < self.stream_check_s:
+                continue
+            rate_hz = (store.position_count - n0) / (now - t0)
+            if rate_hz < 0.5 * wanted_hz:
+                log.info("%s: position stream at %.1f Hz (asked for %.0f): asking again",
+                         self.cfg.vehicle, rate_hz, wanted_hz)  # fmt: skip
+                for request in stream_requests():
+                    self.mav.send_command(request)
+                self.stream_requests_sent += 1
+            t0, n0 = now, store.position_count
 
     async def _watchdog(self, stop: asyncio.Event) -> None:
         while not stop.is_set():

@@ -28,7 +28,6 @@ from typing import Any
 
 import numpy as np
 
-from onboard.adapters import STREAMS, stream_requests
 from onboard.executor import Phase
 from onboard.guidance import GuidanceConfig, entering_acceleration, own_in_link
 from onboard.runner import Runner, RunnerConfig, start
@@ -39,7 +38,6 @@ from skylane.demo_plan import Plan, VehiclePlan
 
 log = logging.getLogger("skylane.demo.exec")
 POLL_WALL_S = 0.02
-STREAM_CHECK_S = 1.0  # simulated s between checks of the position stream's rate
 
 
 def predict_entry(
@@ -197,7 +195,6 @@ class Host:
                 self.active[v.vehicle] = runner
                 tg.create_task(runner.run(stop))  # flying (and ticking) from now on
                 tg.create_task(self._watch(runner, stop))
-                tg.create_task(self._streams(runner, stop))
                 runners.append(runner)
             if len(runners) == len(members):
                 tg.create_task(self._admit(runners, members))
@@ -247,32 +244,6 @@ class Host:
             runner.state = replace(runner.state, admission_asked_s=self.clock.now_unix_s())
         return runner
 
-    async def _streams(self, runner: Runner, stop: asyncio.Event) -> None:
-        """Ask for the telemetry streams again while the position stream is slow.
-
-        ``onboard.runner.start`` sends each SET_MESSAGE_INTERVAL once; on a lossy link
-        (``--loss 0.2``) one in five is lost and GLOBAL_POSITION_INT stays at the
-        autopilot's default ~1 Hz, which trips the 0.5 s stale-telemetry failsafe as soon
-        as the vehicle flies. Re-sent (idempotent) every STREAM_CHECK_S while fewer than
-        half the asked-for positions arrive.
-        """
-        wanted_hz = dict(STREAMS)[33]  # GLOBAL_POSITION_INT
-        store = runner.mav.store
-        t0, n0 = self.sim_s(), store.position_count
-        while not stop.is_set() and not self.stop.is_set():
-            await asyncio.sleep(POLL_WALL_S * 10)
-            now = self.sim_s()
-            if now - t0 < STREAM_CHECK_S:
-                continue
-            rate_hz = (store.position_count - n0) / (now - t0)
-            if rate_hz < 0.5 * wanted_hz:
-                log.info("%s: position stream at %.1f Hz: asking for the streams again",
-                         runner.cfg.vehicle, rate_hz)  # fmt: skip
-                for request in stream_requests():
-                    runner.mav.send_command(request)
-                self.records[runner.cfg.vehicle].stream_requests += 1
-            t0, n0 = now, store.position_count
-
     async def _watch(self, runner: Runner, stop: asyncio.Event) -> None:
         """Record phases and the late-joiner latency; stop the executor after its exit."""
         rec = self.records[runner.cfg.vehicle]
@@ -314,6 +285,7 @@ class Host:
             rec.zenoh_faults = None if counters is None else counters.to_document()
             rec.stale_states = runner.zio.stale_states
         rec.held_steps = getattr(runner.state, "held_steps", 0)
+        rec.stream_requests = runner.stream_requests_sent
         if runner.latencies_s:
             rec.latency_ms = 1e3 * float(np.median(np.array(runner.latencies_s)))
 

@@ -194,3 +194,65 @@ def test_watchdog_hands_back_when_the_step_loop_stalls(make_doc, free_port, fake
     assert len(guided_changes()) == n_commands  # nothing commanded after the hand-back
     set_modes = [m for m in fake.of_type("COMMAND_LONG") if m.command == 176]
     assert set_modes and set_modes[-1].param2 == 12  # DO_SET_MODE LOITER
+
+
+@pytest.mark.timeout(60)
+def test_streams_asked_again_while_positions_are_slow(make_doc, free_port, fake_autopilot) -> None:  # type: ignore[no-untyped-def]
+    """A lost SET_MESSAGE_INTERVAL leaves GLOBAL_POSITION_INT at the autopilot's default rate:
+    the runner asks for the wanted streams again (only those, every autopilot accepts them)
+    while fewer than half the asked-for 20 Hz arrive, and stops once the stream is fast."""
+    fake = fake_autopilot(mav_type=2, autopilot=3, custom_mode=5)  # ArduCopter, LOITER
+    link = parse_link(make_doc())
+    lat, lon, alt = link_to_geodetic(np.array([[-100.0, 0.0, 0.0]]), link)  # before the entrance
+    fake.position = (float(lat[0]), float(lon[0]), float(alt[0]), (0.0, 0.0, 0.0))
+    mport = free_port()
+    cfg = RunnerConfig(
+        mavlink=f"udpin://127.0.0.1:{mport}",
+        vehicle="uav1",
+        network="purdue-demo",
+        zenoh=False,  # no route: it waits, and only its streams matter here
+    )
+    period_s = [0.25]  # the autopilot's position period: 4 Hz until it "hears" a re-request
+
+    def interval_requests() -> list[Any]:
+        return [m for m in fake.of_type("COMMAND_LONG") if m.command == 511]
+
+    async def scenario() -> tuple[int, int]:
+        fake.connect_to(mport)
+        stop = asyncio.Event()
+
+        async def pump() -> None:
+            while not stop.is_set():
+                fake.pump()
+                await asyncio.sleep(period_s[0])
+
+        async with contextlib.AsyncExitStack() as stack:
+            pumping = asyncio.create_task(pump())
+            runner = await start(cfg, stack)
+            runner.stream_check_s = 0.5
+            running = asyncio.create_task(runner.run(stop))
+            try:
+                await _until(lambda: runner.stream_requests_sent >= 2)
+                period_s[0] = 0.005  # the stream is fast now
+                settled = runner.stream_requests_sent
+                await _until(lambda: runner.stream_requests_sent == settled, 5.0)
+                # a window of four checks: none may ask again (a bounded wait, not a settle)
+                before, t_end = runner.stream_requests_sent, time.monotonic() + 4 * 0.5
+                while time.monotonic() < t_end:
+                    await asyncio.sleep(0.05)
+                after = runner.stream_requests_sent
+            finally:
+                stop.set()
+                await running
+                await pumping
+        return before, after
+
+    try:
+        before, after = asyncio.run(scenario())
+    finally:
+        fake.close()
+    assert before >= 2 and after == before
+    asked = interval_requests()  # once at start, then once per re-request: 4 streams each
+    assert len(asked) == 4 * (1 + after)
+    assert {int(m.param1) for m in asked} == {33, 30, 74, 1}  # the wanted streams only
+    assert all(m.param2 > 0 for m in asked)  # intervals, never "off" (-1)
