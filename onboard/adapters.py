@@ -51,6 +51,8 @@ IGNORE_YAW_RATE = 2048
 TYPE_MASK_VEL_ACCEL = IGNORE_POSITION | IGNORE_YAW | IGNORE_YAW_RATE  # 3079
 #: position + velocity, no acceleration, no yaw (PX4 fixed-wing carrot)
 TYPE_MASK_POS_VEL = IGNORE_ACCEL | IGNORE_YAW | IGNORE_YAW_RATE  # 3520
+#: ATTITUDE_TARGET_TYPEMASK: body roll, pitch and yaw rates ignored (attitude + thrust)
+ATTITUDE_IGNORE_BODY_RATES = 1 | 2 | 4
 
 #: commands the executor issues and whose COMMAND_ACK it must check
 EXECUTOR_COMMANDS = frozenset(
@@ -150,8 +152,22 @@ class ParamSet:
     param_type: int = MAV_PARAM_TYPE_REAL32
 
 
+@dataclass(frozen=True)
+class AttitudeTarget:
+    """SET_ATTITUDE_TARGET: attitude quaternion (w, x, y, z; body FRD to NED), thrust 0..1."""
+
+    q_wxyz: tuple[float, float, float, float]
+    thrust: float
+    type_mask: int = ATTITUDE_IGNORE_BODY_RATES
+
+
 AutopilotCommand = (
-    CommandInt | CommandLong | PositionTargetLocalNed | PositionTargetGlobalInt | ParamSet
+    CommandInt
+    | CommandLong
+    | PositionTargetLocalNed
+    | PositionTargetGlobalInt
+    | ParamSet
+    | AttitudeTarget
 )
 
 
@@ -189,6 +205,9 @@ class Adapter:
         The real PX4 v1.16 (SIH quad) settles at ~75 % of a velocity command within 3 s and
         creeps up over ~10 s on its integrator (drag against a P loop); a feed-forward of
         0.8 /s x the command cancels the drag: 97 % within 1.5 s (docs/real-autopilots.md).
+    hold_pitch_deg, hold_thrust : float
+        PX4 fixed-wing, until the autopilot reports OFFBOARD: the wings-level attitude and
+        thrust streamed instead of the carrot (:meth:`setpoints`).
     wind_tau_s : float
         Fixed-wing: time constant (s) of the low-pass on airspeed - ground speed that turns
         the ground-speed target into an airspeed. Unfiltered, the instantaneous difference
@@ -205,6 +224,8 @@ class Adapter:
     trim_step_mps: float = 0.25
     trim_interval_s: float = 1.0
     px4_mc_drag_ff_per_s: float = 0.8
+    hold_pitch_deg: float = 3.0
+    hold_thrust: float = 0.7  # the SIH airplane's loiter throttle was 75-80 % (measured)
     wind_tau_s: float = 5.0
 
     @property
@@ -254,15 +275,35 @@ class Adapter:
         return speed
 
     def setpoints(
-        self, guidance: Guidance, telemetry: OwnTelemetry | None, memo: AdapterMemo
+        self,
+        guidance: Guidance,
+        telemetry: OwnTelemetry | None,
+        memo: AdapterMemo,
+        *,
+        in_mode: bool = True,
     ) -> tuple[tuple[AutopilotCommand, ...], AdapterMemo]:
         """The commands for one step of guidance, and the updated memo.
 
         Guidance holding a NaN or an infinity gives no command at all (the autopilot's own
         setpoint timeout then holds the vehicle): the decoders already refuse such inputs,
-        this is the last line before the wire."""
+        this is the last line before the wire.
+
+        ``in_mode``: whether the autopilot's HEARTBEAT already shows :attr:`engage_mode`. A
+        PX4 fixed-wing is sent a wings-level attitude (``hold_pitch_deg``, ``hold_thrust``,
+        yaw on the course) until it does, and the carrot from then on. PX4 v1.16 switches
+        from its own mode (AUTO_LOITER) to OFFBOARD on a position stream before its position
+        controller has an offboard setpoint: in 1 of ~10 hand-overs (measured, ulog) its first
+        OFFBOARD cycle ran on the navigator's last setpoint, whose velocity is (0, 0, 0), and
+        normalised it to NaN; the roll slew-rate limiter after NPFG then held that NaN for the
+        rest of the flight, so the attitude setpoint stayed NaN, the airplane flew on with
+        its loiter bank and throttle and spiralled into the ground ("Attitude failure (roll)",
+        docs/real-autopilots.md). An attitude stream puts that controller out of the loop
+        (its mode "other", which also resets the limiter to the measured roll) for the
+        switch; the carrot then arrives as its first position setpoint."""
         if not _finite_guidance(guidance):
             return (), memo
+        if self.kind is AutopilotKind.PX4_FW and not in_mode:
+            return (self._px4_fixed_wing_hold(guidance),), memo
         if self.kind is AutopilotKind.ARDUPLANE:
             memo = self.wind(guidance, telemetry, memo)
             return self._arduplane(guidance, telemetry, memo), memo
@@ -335,6 +376,15 @@ class Adapter:
             commands.append(ParamSet("FW_AIRSPD_TRIM", trim))
             memo = replace(memo, trim_mps=trim, trim_t_s=g.t_s)
         return tuple(commands), memo
+
+    def _px4_fixed_wing_hold(self, g: Guidance) -> AttitudeTarget:
+        """Wings level at ``hold_pitch_deg``, yaw on the commanded course, ``hold_thrust``."""
+        half_pitch = math.radians(self.hold_pitch_deg) / 2.0
+        half_yaw = math.radians(g.course_deg) / 2.0
+        # ZYX Euler (roll 0, pitch, yaw) to a quaternion (w, x, y, z)
+        cp, sp, cy, sy = (math.cos(half_pitch), math.sin(half_pitch), math.cos(half_yaw),
+                          math.sin(half_yaw))  # fmt: skip
+        return AttitudeTarget((cp * cy, -sp * sy, sp * cy, cp * sy), self.hold_thrust)
 
 
 def _finite_guidance(g: Guidance) -> bool:

@@ -124,6 +124,8 @@ class ExecutorState:
     failsafe_reason: str = ""
     phase_since_s: float = 0.0
     speed_ref_mps: float | None = None  # fixed-wing speed reference (see guidance.to_guidance)
+    climb_ref_mps: float | None = None  # fixed-wing climb and altitude references (same)
+    alt_ref_m: float | None = None
     guidance_s: float | None = None  # time of the last guidance
     last_guidance: Guidance | None = None  # held while own telemetry is late
     held_steps: int = 0  # steps that held the last setpoints (telemetry late), in total
@@ -428,7 +430,12 @@ def _commanding(
     else:
         guidance = _law(state, telemetry, q, p, rot, link, window, age_s, now_s, config)
     state = _evolve(
-        state, speed_ref_mps=guidance.speed_mps, guidance_s=now_s, last_guidance=guidance
+        state,
+        speed_ref_mps=guidance.speed_mps,
+        climb_ref_mps=guidance.climb_mps,
+        alt_ref_m=guidance.alt_m - guidance.climb_mps * guidance.lead_s,  # alt_m's definition
+        guidance_s=now_s,
+        last_guidance=guidance,
     )
     state, mode_request, send = _engagement(state, now_s, config, engage_mode, log)
     q_t = (float(q[0]), float(q[1]), float(q[2]))
@@ -477,6 +484,8 @@ def _law(
         now_s,
         rot,
         speed_ref_mps=state.speed_ref_mps if fresh else None,
+        climb_ref_mps=state.climb_ref_mps if fresh else None,
+        alt_ref_m=state.alt_ref_m if fresh else None,
         dt_s=now_s - state.guidance_s if fresh and state.guidance_s is not None else 0.0,
     )
 

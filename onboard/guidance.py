@@ -33,6 +33,9 @@ class GuidanceConfig:
     ``limits`` are the fixed-wing limits of the kinematics conversion (None for multicopters).
     The entering law steers into the set A (where the walls exert nothing) at
     ``enter_lateral_gain_per_s`` and tracks the resulting velocity with ``enter_gain_per_s``.
+    The fixed-wing speed, climb and altitude targets are references kept within
+    ``speed_band_mps``, ``climb_band_mps`` and ``alt_band_m`` of the measured state
+    (:func:`to_guidance`).
     """
 
     lead_s: float = 1.0
@@ -44,6 +47,8 @@ class GuidanceConfig:
     climb_max_mps: float = 5.0
     sink_max_mps: float = 5.0
     speed_band_mps: float = 3.0
+    climb_band_mps: float = 2.0
+    alt_band_m: float = 10.0
 
 
 def speed_window(link: Link, envelope: SpeedEnvelope | None) -> tuple[float, float] | str:
@@ -192,7 +197,33 @@ def entering_acceleration(
         correction *= cap / norm
     p_des = link.v_hat_mps + correction
     result: FloatArray = cfg.enter_gain_per_s * (p_des - p_mps)
+    if cfg.fixed_wing:
+        result[:2] = _turn_toward(p_des[:2], p_mps[:2], cfg.enter_gain_per_s)
     return result
+
+
+def _turn_toward(p_des_mps: FloatArray, p_mps: FloatArray, gain_per_s: float) -> FloatArray:
+    """Horizontal entering acceleration of a fixed-wing: speed toward |p_des|, turn toward it.
+
+    The vector law ``g (p_des - p)`` has the along-track part ``g (|p_des| cos e - |p|)`` for a
+    course e off p_des: an airplane engaged 60 deg off the link's direction was told to slow
+    to half of |v_hat|, so the executor asked for the bottom of the speed window, the real PX4
+    airplane sagged below its FW_AIRSPD_MIN and its TECS traded height for speed (2 m/s of
+    sink for 10 s, measured: docs/real-autopilots.md). Here the along-track part tracks the
+    speed, ``g (|p_des| - |p|)``, and the cross-track part is the vector law's, ``g |p_des|
+    sin e``, with its full size past 90 deg so that an airplane flying away still turns.
+    Aligned, both laws agree to first order in e."""
+    v = float(np.hypot(p_mps[0], p_mps[1]))
+    if v < 0.5:  # no course to turn from
+        out: FloatArray = gain_per_s * (p_des_mps - p_mps)
+        return out
+    t = p_mps / v
+    n = np.array([-t[1], t[0]])  # left of the course
+    along, across = float(p_des_mps @ t), float(p_des_mps @ n)
+    speed_des = float(np.hypot(p_des_mps[0], p_des_mps[1]))
+    a_n = across if along >= 0.0 else math.copysign(speed_des, across)
+    turned: FloatArray = gain_per_s * ((speed_des - v) * t + a_n * n)
+    return turned
 
 
 def predict_own(q_m: FloatArray, p_mps: FloatArray, age_s: float, horizon_s: float) -> FloatArray:
@@ -229,6 +260,8 @@ def to_guidance(
     rot: FloatArray | None = None,
     *,
     speed_ref_mps: float | None = None,
+    climb_ref_mps: float | None = None,
+    alt_ref_m: float | None = None,
     dt_s: float = 0.0,
 ) -> Guidance:
     """Express the acceleration ``u_link`` as every setpoint form an adapter may use.
@@ -239,7 +272,17 @@ def to_guidance(
     ``v + a lead`` would realise only ``a lead / tau``. Instead the speed target is a reference
     integrated with the commanded acceleration, ``ref += a dt`` (``speed_ref_mps`` from the
     previous step), kept within ``speed_band_mps`` of the measured speed against wind-up, so
-    the speed changes at the protocol's rate whatever the lag."""
+    the speed changes at the protocol's rate whatever the lag.
+
+    Fixed-wing height: the same reference, one integration further. The climb target is
+    ``climb_ref += u_z dt`` (within ``climb_band_mps`` of the measured climb) and the altitude
+    target ``alt_ref += climb_ref dt`` (within ``alt_band_m`` of the measured altitude);
+    ``alt_m`` is ``alt_ref + climb lead``. Before, both were taken from the measured state
+    (climb ``w + u_z lead``, altitude ``alt + climb lead``), so an altitude-holding autopilot
+    was asked to descend whenever it sank: the real PX4 airplane's TECS, given a carrot that
+    much below it, sank at ~1.8 m/s for 12 s after engaging and then sat on the floor of the
+    set A (docs/real-autopilots.md). With the references, a sink the protocol did not ask
+    for is an altitude error the autopilot closes."""
     if rot is None:
         rot = ned_to_link_rotation(telemetry, link)
     lead = cfg.lead_s
@@ -274,7 +317,15 @@ def to_guidance(
         theta_cmd = math.atan2(float(p_cmd[1]), float(p_cmd[0]))
         turn_rate = 0.0
         climb_accel = float(u_link[2])
-    climb = min(max(float(p_mps[2]) + climb_accel * lead, -cfg.sink_max_mps), cfg.climb_max_mps)
+    w = float(p_mps[2])
+    alt = telemetry.alt_m
+    if cfg.fixed_wing and climb_ref_mps is not None and alt_ref_m is not None:
+        w_ref = climb_ref_mps + climb_accel * dt_s
+        w_ref = min(max(w_ref, w - cfg.climb_band_mps), w + cfg.climb_band_mps)
+        climb = min(max(w_ref, -cfg.sink_max_mps), cfg.climb_max_mps)
+        alt = min(max(alt_ref_m + climb * dt_s, alt - cfg.alt_band_m), alt + cfg.alt_band_m)
+    else:
+        climb = min(max(w + climb_accel * lead, -cfg.sink_max_mps), cfg.climb_max_mps)
     if cfg.fixed_wing:
         # the fixed-wing command is speed + course + climb: make the velocity form agree
         p_cmd = np.array([speed * math.cos(theta_cmd), speed * math.sin(theta_cmd), climb])
@@ -289,7 +340,7 @@ def to_guidance(
         course_deg=course,
         turn_rate_rps=turn_rate,
         climb_mps=climb,
-        alt_m=telemetry.alt_m + climb * lead,
+        alt_m=alt + climb * lead,
         lat_deg=telemetry.lat_deg,
         lon_deg=telemetry.lon_deg,
         lead_s=lead,

@@ -24,6 +24,7 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from onboard.adapters import (
+    AttitudeTarget,
     AutopilotCommand,
     CommandInt,
     CommandLong,
@@ -513,6 +514,10 @@ class MavlinkLink:
             )  # fmt: skip
         elif isinstance(cmd, ParamSet):
             msg = m.param_set_encode(ts, tc, cmd.name.encode(), cmd.value, cmd.param_type)
+        elif isinstance(cmd, AttitudeTarget):
+            msg = m.set_attitude_target_encode(
+                _boot_ms(), ts, tc, cmd.type_mask, list(cmd.q_wxyz), 0.0, 0.0, 0.0, cmd.thrust
+            )
         else:  # pragma: no cover - exhaustive over AutopilotCommand
             raise TypeError(f"not an autopilot command: {cmd!r}")
         m.send(msg)

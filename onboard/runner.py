@@ -268,8 +268,12 @@ class Runner:
         # 10% slack so that a 20 Hz telemetry stream is not thinned to 10 Hz by jitter
         due = now - self._last_setpoint_s >= 0.9 * self.adapter.setpoint_period_s
         if out.guidance is not None and due:
+            status = self.mav.store.status
             commands, self.memo = self.adapter.setpoints(
-                out.guidance, self.mav.store.telemetry, self.memo
+                out.guidance,
+                self.mav.store.telemetry,
+                self.memo,
+                in_mode=status is not None and status.mode == self.adapter.engage_mode,
             )
             for cmd in commands:
                 self.mav.send_command(cmd)

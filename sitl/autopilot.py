@@ -22,6 +22,7 @@ from sitl import models
 from sitl.autopilot_types import (
     FORCE_ARM_MAGIC,
     Ack,
+    AttitudeTarget,
     CommandRequest,
     MessageInterval,
     MissionCount,
@@ -204,6 +205,8 @@ class Autopilot:
             out.append(Ack(self.flavour.ack_set_mode_msg_as, result))
         elif isinstance(req, PositionTarget):
             self._position_target(req, now_s)
+        elif isinstance(req, AttitudeTarget):
+            self._attitude_target(req, now_s)
         elif isinstance(req, ParamRequestList):
             out.extend(v for k in range(len(self.params)) if (v := self._param_value(k)))
         elif isinstance(req, ParamRequestRead):
@@ -406,6 +409,9 @@ class Autopilot:
 
     def _position_target(self, req: PositionTarget, now_s: float) -> None:
         """Setpoints (subclasses); firmware ignores them where they do not apply."""
+
+    def _attitude_target(self, req: AttitudeTarget, now_s: float) -> None:
+        """Attitude setpoints (subclasses); ignored where they do not apply."""
 
     def _track_ground(self, now_s: float) -> None:
         on_ground = bool(self.swarm.on_ground[self.i])

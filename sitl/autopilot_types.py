@@ -112,10 +112,23 @@ class MissionRequestList:
     mission_type: int = 0
 
 
+@dataclass(frozen=True)
+class AttitudeTarget:
+    """SET_ATTITUDE_TARGET: attitude quaternion (w, x, y, z), thrust 0..1, as sent."""
+
+    type_mask: int
+    q_wxyz: tuple[float, float, float, float]
+    thrust: float
+
+
+ATTITUDE_IGNORE = 0b10000000  # ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
+
+
 Request = (
     CommandRequest
     | SetModeRequest
     | PositionTarget
+    | AttitudeTarget
     | ParamRequestList
     | ParamRequestRead
     | ParamSetRequest

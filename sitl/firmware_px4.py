@@ -10,9 +10,11 @@ from sitl import models
 from sitl.autopilot import all_finite, as_int, enu_from_ned, rotate_body_to_ned
 from sitl.autopilot_types import (
     ACC_IGNORE,
+    ATTITUDE_IGNORE,
     POS_IGNORE,
     VEL_IGNORE,
     YAW_IGNORE,
+    AttitudeTarget,
     CommandRequest,
     PositionTarget,
     SetModeRequest,
@@ -35,7 +37,7 @@ class PX4(FixedWingMixin):
         self.fw = self.flavour.fixed_wing
         if self.fw:
             self._fw_init()
-        self.sp: PositionTarget | None = None
+        self.sp: PositionTarget | AttitudeTarget | None = None
         self.sp_s = -math.inf
         self.speed_override_mps: float | None = None
         self.user_mode: Mode = self.mode  # the mode a client chose (a failsafe may override)
@@ -242,6 +244,16 @@ class PX4(FixedWingMixin):
         if self.mode.nav == Nav.OFFBOARD and self.armed:
             self._apply_setpoint()
 
+    def _attitude_target(self, req: AttitudeTarget, now_s: float) -> None:
+        """An attitude stream keeps OFFBOARD alive as a position stream does (offboardCheck);
+        flown as :meth:`_apply_setpoint` says."""
+        if req.type_mask & ATTITUDE_IGNORE or not all_finite(*req.q_wxyz, req.thrust):
+            log.info("vehicle %d: attitude setpoint without a finite attitude ignored", self.sysid)
+            return
+        self.sp, self.sp_s = req, now_s
+        if self.mode.nav == Nav.OFFBOARD and self.armed:
+            self._apply_setpoint()
+
     def _setpoint_enu(
         self, req: PositionTarget
     ) -> tuple[tuple[float, ...] | None, tuple[float, ...]]:
@@ -265,6 +277,15 @@ class PX4(FixedWingMixin):
     def _apply_setpoint(self) -> None:
         req = self.sp
         if req is None or self.swarm.on_ground[self.i]:
+            return
+        if isinstance(req, AttitudeTarget):
+            # the executor's wings-level hold for the switch into OFFBOARD (onboard.adapters):
+            # emulated as straight and level at the cruise speed, not as attitude dynamics
+            self._guide = None
+            if self.fw:
+                self._wings_level(None)
+            else:
+                self.swarm.set_multicopter(self.i, vel_enu_mps=(0.0, 0.0, 0.0))
             return
         pos, vel = self._setpoint_enu(req)
         if self.fw:

@@ -27,6 +27,7 @@ from pymavlink.generator import mavcrc
 from protocols.mavlink_signing import IFLAG_SIGNED
 from sitl.autopilot_types import (
     Ack,
+    AttitudeTarget,
     CommandRequest,
     MessageInterval,
     MissionCount,
@@ -378,6 +379,9 @@ class VehicleLink:
                 m.yaw_rate,
                 target,
             )
+        if t == "SET_ATTITUDE_TARGET":
+            q = tuple(float(v) for v in m.q)
+            return AttitudeTarget(m.type_mask, (q[0], q[1], q[2], q[3]), float(m.thrust))
         if t == "PARAM_REQUEST_LIST":
             return ParamRequestList()
         if t == "PARAM_REQUEST_READ":

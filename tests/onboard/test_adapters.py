@@ -18,6 +18,7 @@ from onboard.adapters import (
     TYPE_MASK_VEL_ACCEL,
     Adapter,
     AdapterMemo,
+    AttitudeTarget,
     CommandInt,
     ParamSet,
     PositionTargetGlobalInt,
@@ -124,6 +125,34 @@ def test_px4_fixed_wing_carrot_is_ahead_on_the_course_and_trim_is_rate_limited()
     later = Guidance(**{**G.__dict__, "speed_mps": 15.0, "t_s": 101.5})
     cmds3, _ = adapter.setpoints(later, None, memo2)
     assert ParamSet("FW_AIRSPD_TRIM", 15.0) in cmds3
+
+
+@pytest.mark.parametrize("course_deg", [84.8, 0.0, 200.0, 359.0])
+def test_px4_fixed_wing_holds_wings_level_until_offboard_then_flies_the_carrot(
+    course_deg: float,
+) -> None:
+    adapter = Adapter(AutopilotKind.PX4_FW, SpeedEnvelope(10.0, 20.0))
+    g = Guidance(**{**G.__dict__, "course_deg": course_deg})
+    (hold,), memo = adapter.setpoints(g, None, AdapterMemo(), in_mode=False)
+    assert isinstance(hold, AttitudeTarget) and memo == AdapterMemo()  # no trim while holding
+    assert hold.type_mask == 0b111 and hold.thrust == adapter.hold_thrust  # rates ignored
+    w, x, y, z = hold.q_wxyz
+    assert math.hypot(w, x, y, z) == pytest.approx(1.0)
+    # ZYX Euler angles of the quaternion: wings level, the hold pitch, yaw on the course
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(2 * (w * y - z * x))
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    assert roll == pytest.approx(0.0, abs=1e-12)
+    assert math.degrees(pitch) == pytest.approx(adapter.hold_pitch_deg)
+    assert math.degrees(yaw) % 360.0 == pytest.approx(course_deg, abs=1e-9)
+    cmds, _ = adapter.setpoints(g, None, AdapterMemo(), in_mode=True)
+    assert isinstance(cmds[0], PositionTargetGlobalInt)
+    assert not any(isinstance(c, AttitudeTarget) for c in cmds)
+    # every other autopilot sends the same before and after its mode is engaged
+    for kind in (AutopilotKind.ARDUPLANE, AutopilotKind.ARDUCOPTER, AutopilotKind.PX4_MC):
+        a = Adapter(kind, SpeedEnvelope(10.0, 20.0))
+        before = a.setpoints(G, None, AdapterMemo(), in_mode=False)
+        assert before == a.setpoints(G, None, AdapterMemo(), in_mode=True)
 
 
 @pytest.mark.parametrize(

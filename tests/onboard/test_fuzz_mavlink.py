@@ -170,7 +170,9 @@ def check_setpoint(m: Any, kind: AutopilotKind) -> None:
     """An outgoing message: finite, in range, within the link's speeds and the envelope."""
     for name, ctype in zip(m.fieldnames, m.fieldtypes, strict=True):
         if ctype in ("float", "double"):
-            assert math.isfinite(getattr(m, name)), (m, name)
+            value = getattr(m, name)
+            for v in value if isinstance(value, list) else [value]:  # q of SET_ATTITUDE_TARGET
+                assert math.isfinite(v), (m, name)
     t = m.get_type()
     hi = speed_window_hi()
     env = ENVELOPES.get(kind)
@@ -184,6 +186,8 @@ def check_setpoint(m: Any, kind: AutopilotKind) -> None:
         assert env["AIRSPEED_MIN"] - 1e-4 <= m.param2 <= env["AIRSPEED_MAX"] + 1e-4, m
     elif t == "COMMAND_INT" and m.command == 43002:
         assert 0.0 <= m.param2 < 360.0, m
+    elif t == "SET_ATTITUDE_TARGET":  # PX4 fixed-wing, until OFFBOARD: a unit quaternion
+        assert math.isclose(math.hypot(*m.q), 1.0, rel_tol=1e-6) and 0.0 <= m.thrust <= 1.0, m
     elif t == "PARAM_SET":
         assert env is not None
         assert env["FW_AIRSPD_MIN"] - 1e-4 <= m.param_value <= env["FW_AIRSPD_MAX"] + 1e-4, m

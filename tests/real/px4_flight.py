@@ -34,7 +34,7 @@ OFFBOARD = 0x60000
 AUTO_LOITER = 0x3040000
 AUTO_TAKEOFF = 0x2040000
 # GCS-link streams PX4's rcS starts at 50 Hz (px4-rc.mavlink) that the test does not need
-_QUIET = (30, 31, 32, 36, 65, 83, 85, 106, 147, 230, 231, 241, 245)
+_QUIET = (31, 32, 36, 65, 83, 85, 106, 147, 230, 241, 245)
 
 
 def free_tcp_port() -> int:
@@ -56,6 +56,16 @@ class Track:
     armed: bool = False
     rel_alt_m: float = math.nan
     texts: list[str] = field(default_factory=list)
+    text_sim_s: list[float] = field(default_factory=list)  # PX4 time of each text (last position)
+    att_sim_s: list[float] = field(default_factory=list)
+    roll_rad: list[float] = field(default_factory=list)  # ATTITUDE, 10 Hz of PX4 time
+    # what PX4's position controller does, 2 Hz of PX4 time (fixed-wing): VFR_HUD (PX4 time,
+    # airspeed m/s, throttle %), NAV_CONTROLLER_OUTPUT (PX4 time, roll and pitch setpoints
+    # deg, target bearing deg, altitude error m, cross-track error m) and WIND_COV (PX4 time,
+    # the estimator's wind north, east m/s)
+    hud: list[tuple[float, float, float]] = field(default_factory=list)
+    wind: list[tuple[float, float, float]] = field(default_factory=list)
+    nav: list[tuple[float, float, float, float, float, float]] = field(default_factory=list)
 
 
 class GcsLink:
@@ -100,14 +110,28 @@ class GcsLink:
                     t.vel_ned.append((msg.vx / 100, msg.vy / 100, msg.vz / 100))
                     t.mode.append(t.current_mode)
                     t.rel_alt_m = msg.relative_alt * 1e-3
+                elif name == "ATTITUDE":
+                    t.att_sim_s.append(msg.time_boot_ms / 1000.0)
+                    t.roll_rad.append(float(msg.roll))
+                elif name == "NAV_CONTROLLER_OUTPUT" and t.sim_s:
+                    t.nav.append((t.sim_s[-1], float(msg.nav_roll), float(msg.nav_pitch),
+                                  float(msg.target_bearing), float(msg.alt_error),
+                                  float(msg.xtrack_error)))  # fmt: skip
+                elif name == "WIND_COV" and t.sim_s:
+                    t.wind.append((t.sim_s[-1], float(msg.wind_x), float(msg.wind_y)))
+                elif name == "VFR_HUD" and t.sim_s:
+                    t.hud.append((t.sim_s[-1], float(msg.airspeed), float(msg.throttle)))
                 elif name == "STATUSTEXT":
                     t.texts.append(str(msg.text))
+                    t.text_sim_s.append(t.sim_s[-1] if t.sim_s else 0.0)
 
     def quiet(self, instance: int) -> None:
-        """Position at 10 Hz (PX4 time), the 50 Hz extras off (re-sent while they flow)."""
+        """Position and attitude at 10 Hz (PX4 time), the 50 Hz extras off (re-sent while
+        they flow)."""
         self.quieted[instance] = time.monotonic()
         mav = self.conn.mav
-        for msg_id, interval_us in ((33, 1e5), *((m, -1) for m in _QUIET)):
+        streams = ((33, 1e5), (30, 1e5), (74, 5e5), (62, 5e5), (231, 5e5))
+        for msg_id, interval_us in (*streams, *((m, -1) for m in _QUIET)):
             self.send(instance, mav.command_long_encode(instance + 1, 1, 511, 0, msg_id,
                                                         interval_us, 0, 0, 0, 0, 0))  # fmt: skip
 
@@ -189,16 +213,22 @@ class GcsWatcher:
             time.sleep(0.02)
 
     def arrays(self, link: Link) -> dict[str, np.ndarray]:
-        """The track in the link frame: wall, sim, q (N, 3), p (N, 3), mode."""
+        """The track in the link frame: wall, sim, q (N, 3), p (N, 3), mode; and the
+        attitude's att_sim, roll (rad); hud, nav, wind as in :class:`Track`."""
         t = self.track
         with self.lock:
             geo = np.array(t.geo, dtype=float).reshape(-1, 3)
             vel = np.array(t.vel_ned, dtype=float).reshape(-1, 3)
             wall, sim, mode = np.array(t.wall_s), np.array(t.sim_s), np.array(t.mode)
+            att_sim, roll = np.array(t.att_sim_s), np.array(t.roll_rad)
+            hud = np.array(t.hud, dtype=float).reshape(-1, 3)
+            nav = np.array(t.nav, dtype=float).reshape(-1, 6)
+            wind = np.array(t.wind, dtype=float).reshape(-1, 3)
         q = np.asarray(geodetic_to_link(geo[:, 0], geo[:, 1], geo[:, 2], link)).reshape(-1, 3)
         # the link's axes are ENU about its origin: NED velocity to ENU (no rotation, ENU axes)
         p = np.stack([vel[:, 1], vel[:, 0], -vel[:, 2]], axis=1)
-        return {"wall": wall, "sim": sim, "q": q, "p": p, "mode": mode}
+        return {"wall": wall, "sim": sim, "q": q, "p": p, "mode": mode, "att_sim": att_sim,
+                "roll": roll, "hud": hud, "nav": nav, "wind": wind}  # fmt: skip
 
 
 def _spawn(argv: list[str], log: Path) -> subprocess.Popen[bytes]:

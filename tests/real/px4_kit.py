@@ -35,8 +35,9 @@ PX4_NICE = int(os.environ.get("SKYLANE_PX4_NICE", "10"))
 LOCK_PATH = Path("/tmp/skylane-px4-ports.lock")
 #: set on every instance: no ulog (the logger and its file writer took 11 % of a core per
 #: instance at speed factor 5, a sixth of its CPU; measured with SIH quads); the tests read
-#: the flight over MAVLink
-QUIET_PARAMS = {"SDLOG_MODE": -1.0}
+#: the flight over MAVLink. SKYLANE_PX4_ULOG=1 keeps PX4's default (a ulog from arming, in
+#: the instance's scratch directory under log/) to look into a flight afterwards.
+QUIET_PARAMS = {} if os.environ.get("SKYLANE_PX4_ULOG") == "1" else {"SDLOG_MODE": -1.0}
 
 
 def px4_dir(firmware: Path) -> Path:

@@ -1,13 +1,15 @@
 """A real PX4 v1.16 SIH airplane flown by ``skylane onboard`` in a link from ``skylane ground``.
 
-The link (tests/data/real/px4-fw-link.json: v_hat 12 m/s east, walls |y| <= 120 m,
-|z| <= 40 m about an origin 25 m above PX4's home, entrance x >= 150 m) is one the airframe
-can fly: its envelope is FW_AIRSPD_MIN..MAX 10..20 m/s (trim 15), but the SIH airplane
-reaches only ~12.5..13.9 m/s in level flight whatever the trim (measured, docs). After
-AUTO_TAKEOFF (25 m), once it heads in on its loiter, the airplane is handed to ``skylane
-onboard`` (started during the take-off without a route, then routed by the ground); checks
-after entry (past a settling time): course along the link axis within 5 deg, ground speed
-within 1.5 m/s of |v_hat|, inside the walls.
+The link (tests/data/real/px4-fw-link.json: v_hat 12 m/s east, walls |y| <= 120 m and
+-15 <= z <= 45 m about an origin 25 m above PX4's home, so its floor is 10 m above the
+ground; d_hat_b 10 m; entrance x >= 150 m) is one the airframe can fly: its envelope is
+FW_AIRSPD_MIN..MAX 10..20 m/s (trim 15), but the SIH airplane reaches only ~12.5..13.9 m/s
+in level flight whatever the trim (measured, docs). After AUTO_TAKEOFF (25 m), once it heads
+in on its loiter, the airplane is handed to ``skylane onboard`` (started during the take-off
+without a route, then routed by the ground); checks: above the link's floor from the
+hand-over on; after entry (past a settling time) course along the link axis within 5 deg,
+ground speed within 1.5 m/s of |v_hat|, inside the walls. (Until 2026-12-13 the floor was
+15 m below the ground, and the airplane sank to 3-6 m above it without failing a check.)
 """
 
 from __future__ import annotations
@@ -29,8 +31,10 @@ SETTLE_S = 10.0  # PX4 seconds after the entrance before course and speed are ch
 FLY_S = 40.0
 # 5x. With the executor on the autopilot's clock the course also holds at 10x (2.2 deg,
 # speed error 0.57 m/s, 11.7 s wall at load 7; on the scaled wall clock it wandered +-10-45
-# deg), but at load 15 the starved SIH airplane at 10x lost attitude ("Attitude failure
-# (roll)", a PX4 failsafe) before the entrance: its controllers lag its wall-paced physics
+# deg), but at load 15 the SIH airplane at 10x lost attitude ("Attitude failure (roll)")
+# before the entrance. That was read as starvation; SIH runs in lockstep with PX4's
+# controllers, and it matches the hand-over race that onboard.adapters now avoids (a NaN
+# latched in PX4's roll setpoint, docs/real-autopilots.md): not re-checked at 10x
 SPEED_FACTOR = float(os.environ.get("SKYLANE_PX4_FW_SPEED", "5"))
 
 
@@ -50,13 +54,20 @@ def _heading_in(a: dict[str, np.ndarray]) -> bool:
     return -90.0 <= course_deg <= -20.0 and abs(float(a["q"][-1, 1])) <= 110.0
 
 
-@pytest.mark.skipif(
-    os.environ.get("SKYLANE_REAL_FLIGHTS") != "all",
-    reason="not reliable in the full suite yet, so kept out of make test "
-    "(SKYLANE_REAL_FLIGHTS=all flies it): the last two CI rehearsals of 2026-12-13 failed on "
-    "it, PX4 reporting 'Attitude failure (roll)' and a failsafe right after the executor "
-    "engaged OFFBOARD, while it passed 4 of 4 runs alone and about 14 runs before (issue 8)",
-)
+def _story(w: px4_flight.GcsWatcher, a: dict[str, np.ndarray], routed_sim_s: float) -> str:
+    """What PX4 said and how far it rolled after the route (PX4 seconds from the route)."""
+    t = w.track
+    with w.lock:
+        said = list(zip(t.text_sim_s, t.texts, strict=True))
+    texts = [f"{s - routed_sim_s:+.1f} s {x}" for s, x in said if s >= routed_sim_s - 5.0]
+    after = a["att_sim"] >= routed_sim_s
+    roll = np.degrees(np.abs(a["roll"][after])) if after.any() else np.zeros(1)
+    q = a["q"][a["sim"] >= routed_sim_s]
+    where = (f"q from {np.round(q[0])} to {np.round(q[-1])} m, z {q[:, 2].min():.0f}.."
+             f"{q[:, 2].max():.0f} m" if len(q) else "no position after the route")  # fmt: skip
+    return f"max |roll| {roll.max():.0f} deg after the route, {where}; PX4 said {texts}"
+
+
 @pytest.mark.timeout(150)
 def test_real_px4_airplane_flies_the_link_axis_at_v_hat(px4_firmware: Path, tmp_path: Path) -> None:
     t0 = time.monotonic()
@@ -76,6 +87,7 @@ def test_real_px4_airplane_flies_the_link_axis_at_v_hat(px4_firmware: Path, tmp_
         # crossed the entrance at y = 125-136 m (4 of 6 runs, measured); started only at the
         # hand-over, the executor took 1-1.5 s of wall time to come up, which decided where
         wait_for(lambda: _heading_in(w.arrays(link)), 60.0, "the airplane heading in")
+        routed_sim_s = w.sim_now()
         f.route(0)
         deadline = time.monotonic() + 90.0
         while True:
@@ -85,14 +97,21 @@ def test_real_px4_airplane_flies_the_link_axis_at_v_hat(px4_firmware: Path, tmp_
             if past.any() and a["sim"][-1] >= a["sim"][np.argmax(past)] + FLY_S:
                 break
             if time.monotonic() > deadline:
-                raise AssertionError(f"no {FLY_S} s past the entrance:\n{f.log('onboard0')}")
+                np.savez(tmp_path / "track0.npz", routed_sim=routed_sim_s, **a)
+                story = _story(w, a, routed_sim_s)
+                raise AssertionError(f"no {FLY_S} s past the entrance ({story}):\n"
+                                     f"{f.log('onboard0')}")  # fmt: skip
             time.sleep(0.05)
-        np.savez(tmp_path / "track0.npz", **a)
+        np.savez(tmp_path / "track0.npz", routed_sim=routed_sim_s, **a)
         k_in = int(np.argmax(past))
         after = np.arange(len(a["sim"])) >= k_in
         inside = inside_walls(a["q"][after], link)
         assert inside.all(), f"left the walls at q = {a['q'][after][~inside][0]}"
         assert (a["mode"][after] == OFFBOARD).all(), "left OFFBOARD after entry"
+        flown = a["sim"] >= routed_sim_s  # from the hand-over on, entering included
+        vertical = np.abs(link.walls.A[:, 2]) > 0.0
+        above = np.all(a["q"][flown] @ link.walls.A[vertical].T <= link.walls.b_m[vertical], axis=1)
+        assert above.all(), f"out of the link's height at q = {a['q'][flown][~above][0]}"
         settled = after & (a["sim"] >= a["sim"][k_in] + SETTLE_S)
         p = a["p"][settled]
         course_err = np.degrees(np.abs(np.arctan2(p[:, 1], p[:, 0])))  # axis = link x
@@ -101,7 +120,10 @@ def test_real_px4_airplane_flies_the_link_axis_at_v_hat(px4_firmware: Path, tmp_
         assert course_err.max() <= 5.0, f"course off the axis by up to {course_err.max():.1f} deg"
         speed_err = np.abs(speed - v_hat)
         assert speed_err.max() <= 1.5, f"|ground speed - v_hat| up to {speed_err.max():.2f} m/s"
+    roll = np.degrees(np.abs(a["roll"][a["att_sim"] >= routed_sim_s]))
     summary("px4 airplane", wall_s=round(time.monotonic() - t0, 1),
+            roll_max_deg=round(float(roll.max()), 1),
+            height_min_m=round(float(a["q"][flown, 2].min()) + TAKEOFF_ALT_M, 1),
             course_err_max_deg=round(float(course_err.max()), 2),
             speed_mean=round(float(speed.mean()), 2),
             speed_err_max=round(float(speed_err.max()), 2))  # fmt: skip

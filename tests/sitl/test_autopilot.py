@@ -483,6 +483,48 @@ def test_px4_fixed_wing_follows_carrots_at_trim_and_ignores_velocity_only() -> N
     assert_allclose(float(g.swarm.airspeed_mps[0]), fw_flown_airspeed(18.0), atol=0.2)
 
 
+def test_px4_fixed_wing_engages_offboard_on_an_attitude_stream_and_flies_level() -> None:
+    """The executor's switch into OFFBOARD (onboard.adapters): a wings-level attitude stream
+    is an offboard stream (offboardCheck), flown straight and level; the carrots after it."""
+    g = Gcs(flying(PX4_FW, vel=(0.0, 15.0, 0.0)))
+    ap = g.sitl.autopilots[0]
+
+    def level() -> None:  # wings level, yaw east, thrust 0.7; body rates ignored
+        c, s = math.cos(math.radians(45.0)), math.sin(math.radians(45.0))
+        g.send(mav.MAVLink_set_attitude_target_message(0, 1, 1, 0b111, [c, 0, 0, s], 0, 0, 0, 0.7))
+
+    g.send(mav.MAVLink_set_attitude_target_message(0, 1, 1, 0b10000111, [1, 0, 0, 0], 0, 0, 0, 0))
+    assert g.set_mode(6) == Result.ACCEPTED  # attitude ignored: no stream, no OFFBOARD
+    g.advance(0.5)
+    assert ap.mode.name != "OFFBOARD"
+    for _ in range(20):
+        level()
+        g.advance(0.05)
+    assert g.set_mode(6) == Result.ACCEPTED
+    course = course_deg(g.swarm.vel_enu_mps[0])
+    for _ in range(60):
+        level()
+        g.advance(0.05)
+    assert ap.mode.name == "OFFBOARD"
+    assert_allclose(course_deg(g.swarm.vel_enu_mps[0]), course, atol=3.0)  # rolled out, on
+    alt = float(g.swarm.pos_enu_m[0][2])
+    for _ in range(40):
+        level()
+        g.advance(0.05)
+    assert_allclose(float(g.swarm.pos_enu_m[0][2]), alt, atol=0.5)  # and level
+    mask = 0b110111000000  # then position + velocity carrots east through (0, 300)
+    for _ in range(600):
+        x = float(g.swarm.pos_enu_m[0][0])
+        g.send(
+            mav.MAVLink_set_position_target_local_ned_message(
+                0, 1, 1, 1, mask, 300.0, x + 50.0, -100.0, 0, 18.0, 0, 0, 0, 0, 0, 0
+            )
+        )
+        g.advance(0.05)
+    assert ap.mode.name == "OFFBOARD"
+    assert_allclose(course_deg(g.swarm.vel_enu_mps[0]), 90.0, atol=2.0)
+
+
 def test_px4_takeoff_climbs_to_mis_takeoff_alt_then_holds() -> None:
     g = Gcs(VehicleSpec(PX4_MC, 1))
     g.advance(6.0)
