@@ -23,7 +23,8 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from onboard.adapters import (
+from onboard.clock import AutopilotClock
+from onboard.commands import (
     AttitudeTarget,
     AutopilotCommand,
     CommandInt,
@@ -32,7 +33,6 @@ from onboard.adapters import (
     PositionTargetGlobalInt,
     PositionTargetLocalNed,
 )
-from onboard.clock import AutopilotClock
 from onboard.modes import detect, mode_name
 from onboard.types import (
     AIRSPEED_RANGE_MPS,

@@ -21,7 +21,6 @@ from pathlib import Path
 
 from onboard.adapters import (
     ENVELOPE_PARAMS,
-    EXECUTOR_COMMANDS,
     STREAMS,
     Adapter,
     AdapterMemo,
@@ -29,6 +28,7 @@ from onboard.adapters import (
     stream_requests,
 )
 from onboard.clock import AutopilotClock
+from onboard.commands import EXECUTOR_COMMANDS
 from onboard.executor import (
     COMMANDING,
     ExecutorConfig,

@@ -9,22 +9,19 @@ import pymap3d
 import pytest
 from numpy.testing import assert_allclose
 
-from onboard.adapters import (
+from onboard.adapters import Adapter, AdapterMemo, envelope_from_params, stream_requests
+from onboard.commands import (
     MAV_CMD_DO_SET_MODE,
     MAV_CMD_GUIDED_CHANGE_ALTITUDE,
     MAV_CMD_GUIDED_CHANGE_HEADING,
     MAV_CMD_GUIDED_CHANGE_SPEED,
     TYPE_MASK_POS_VEL,
     TYPE_MASK_VEL_ACCEL,
-    Adapter,
-    AdapterMemo,
     AttitudeTarget,
     CommandInt,
     ParamSet,
     PositionTargetGlobalInt,
     PositionTargetLocalNed,
-    envelope_from_params,
-    stream_requests,
 )
 from onboard.modes import custom_mode, detect, mode_name
 from onboard.types import AutopilotKind, Guidance, ModeRequest, OwnTelemetry, SpeedEnvelope

@@ -17,12 +17,11 @@ from typing import Any
 import numpy as np
 import pytest
 
-from onboard.adapters import (
+from onboard.adapters import Adapter, AdapterMemo
+from onboard.commands import (
     MAV_CMD_GUIDED_CHANGE_ALTITUDE,
     MAV_CMD_GUIDED_CHANGE_HEADING,
     MAV_CMD_GUIDED_CHANGE_SPEED,
-    Adapter,
-    AdapterMemo,
     CommandInt,
 )
 from onboard.executor import ExecutorConfig, Phase, initial_state, step

@@ -10,7 +10,7 @@ import time
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from onboard.adapters import CommandInt, PositionTargetLocalNed
+from onboard.commands import CommandInt, PositionTargetLocalNed
 from onboard.mavlink_io import (
     EndpointError,
     MavlinkLink,
