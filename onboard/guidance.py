@@ -207,9 +207,8 @@ def _turn_toward(p_des_mps: FloatArray, p_mps: FloatArray, gain_per_s: float) ->
 
     The vector law ``g (p_des - p)`` has the along-track part ``g (|p_des| cos e - |p|)`` for a
     course e off p_des: an airplane engaged 60 deg off the link's direction was told to slow
-    to half of |v_hat|, so the executor asked for the bottom of the speed window, the real PX4
-    airplane sagged below its FW_AIRSPD_MIN and its TECS traded height for speed (2 m/s of
-    sink for 10 s, measured: docs/real-autopilots.md). Here the along-track part tracks the
+    toward half of |v_hat|, and the real PX4 airplane went from 11.7 to 9.2 m/s, below its
+    FW_AIRSPD_MIN of 10 (measured: docs/real-autopilots.md). Here the along-track part tracks the
     speed, ``g (|p_des| - |p|)``, and the cross-track part is the vector law's, ``g |p_des|
     sin e``, with its full size past 90 deg so that an airplane flying away still turns.
     Aligned, both laws agree to first order in e."""

@@ -2,8 +2,8 @@
 
 The vector law ``g (p_des - p)`` slows an airplane engaged off the link's direction (its
 along-track part is ``g (|p_des| cos e - |p|)``); the real PX4 airplane, engaged 60 deg off
-and so told to slow toward half of |v_hat|, sagged below its minimum airspeed and sank 18 m
-(docs/real-autopilots.md). These check the fixed-wing form against closed forms and in a
+and so told to slow toward half of |v_hat|, went from 11.7 to 9.2 m/s, below its minimum
+airspeed (docs/real-autopilots.md). These check the fixed-wing form against closed forms and in a
 closed loop of the kinematics the executor linearises (v' = a, theta' = omega).
 """
 
