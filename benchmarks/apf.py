@@ -1,7 +1,7 @@
-"""Benchmark protocols.apf.acceleration against two baselines, in the same run.
+"""Benchmark protocols.control.apf.acceleration against two baselines, in the same run.
 
 Baselines (both compute the same full law: pair term, walls and damping):
-- all pairs: protocols.apf.acceleration_all_pairs, the plain O(N^2) numpy evaluation
+- all pairs: protocols.control.apf.acceleration_all_pairs, the plain O(N^2) numpy evaluation
   (skipped where its (N, N, 3) temporaries would need more than ~2 GB);
 - kdtree: the straightforward numpy + scipy evaluation, ``cKDTree(q).query_pairs(r*,
   output_type="ndarray")``, per-pair math on the pair list and an ``np.add.at`` scatter.
@@ -34,10 +34,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from protocols import load_link  # noqa: E402
-from protocols.apf import acceleration, acceleration_all_pairs  # noqa: E402
-from protocols.link import FloatArray, Link  # noqa: E402
-from protocols.neighbours import build_cell_list  # noqa: E402
-from protocols.potentials import wall_acceleration  # noqa: E402
+from protocols.control.apf import acceleration, acceleration_all_pairs  # noqa: E402
+from protocols.control.neighbours import build_cell_list  # noqa: E402
+from protocols.control.potentials import wall_acceleration  # noqa: E402
+from protocols.document.link import FloatArray, Link  # noqa: E402
 
 SIZES = (10, 100, 1000, 5000, 20000)
 ALL_PAIRS_BYTES_MAX = 2e9
@@ -183,7 +183,7 @@ def main() -> None:
     args = ap.parse_args()
     rounds = 5 if args.quick else 15
     link = load_link(ROOT / "examples" / "paper-link.json")
-    print(f"protocols.apf.acceleration, r* = {link.r_star_m:.3f} m, numpy {np.__version__}")
+    print(f"protocols.control.apf.acceleration, r* = {link.r_star_m:.3f} m, numpy {np.__version__}")
     print("times: best round's mean wall time per call (methods interleaved); us = microseconds")
     run(1.0, rounds, link)
     run(0.75, rounds, link)

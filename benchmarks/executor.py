@@ -30,7 +30,7 @@ from onboard.executor import ExecutorConfig, initial_state, step
 from onboard.runner import Runner, RunnerConfig, start
 from onboard.types import AutopilotKind, AutopilotStatus, Inputs, OwnTelemetry, ProtocolOffer
 from protocols import load_link
-from protocols.frames import link_to_geodetic
+from protocols.document.frames import link_to_geodetic
 
 ROOT = Path(__file__).resolve().parents[1]
 LINK_FILE = ROOT / "examples" / "paper-link.json"

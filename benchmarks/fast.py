@@ -1,12 +1,12 @@
-"""Benchmark the fast path (skylane.fastnet.NetworkSim) on a generated grid network.
+"""Benchmark the fast path (skylane.capacity.fastnet.NetworkSim) on a generated grid network.
 
-For 1 000 and 10 000 vehicles on the 64-link grid (skylane.gridnet, 84 junctions), on one
+For 1 000 and 10 000 vehicles on the 64-link grid (skylane.capacity.gridnet, 84 junctions), on one
 core, it measures the real-time factor (simulated seconds per wall second) of three ways to
 evaluate every link's law, in the same run and on the same states:
 
-- batched: one protocols.apf.acceleration call per protocol class (the default);
-- per-link: one protocols.apf.acceleration call per link;
-- all-pairs: protocols.apf.acceleration_all_pairs per link (the O(n^2) reference).
+- batched: one protocols.control.apf.acceleration call per protocol class (the default);
+- per-link: one protocols.control.apf.acceleration call per link;
+- all-pairs: protocols.control.apf.acceleration_all_pairs per link (the O(n^2) reference).
 
 Each configuration starts from the same populated state, runs a short warm-up, then times
 ``--steps`` steps (entries, RK4, junction transitions, exits included). Printed: vehicles x
@@ -25,8 +25,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from skylane.fastnet import NetworkSim  # noqa: E402
-from skylane.gridnet import grid_network  # noqa: E402
+from skylane.capacity.fastnet import NetworkSim  # noqa: E402
+from skylane.capacity.gridnet import grid_network  # noqa: E402
 
 METHODS = ("batched", "per-link", "all-pairs")
 

@@ -1,6 +1,7 @@
 """Where one ground station stops being enough: the monitor's tick and ingest cost.
 
-Vehicles are placed by the fast path (skylane.fastnet.NetworkSim.populate) on a network (the
+Vehicles are placed by the fast path (skylane.capacity.fastnet.NetworkSim.populate) on a network
+(the
 64-link generated grid, or a sub-grid), converted to the wire's geodetic states, ingested by
 a ground.monitor.Monitor, and its ``tick`` is timed. The ground station ticks at 10 Hz
 (ground.zenoh_io.GroundNode.run's default period 0.1 s), so the printed *load* is tick time
@@ -22,9 +23,9 @@ sys.path.insert(0, str(ROOT))
 
 from ground.monitor import Monitor  # noqa: E402
 from protocols import wire  # noqa: E402
-from protocols.frames import link_to_geodetic, link_to_ned_vectors  # noqa: E402
-from skylane.fastnet import NetworkSim  # noqa: E402
-from skylane.gridnet import grid_network  # noqa: E402
+from protocols.document.frames import link_to_geodetic, link_to_ned_vectors  # noqa: E402
+from skylane.capacity.fastnet import NetworkSim  # noqa: E402
+from skylane.capacity.gridnet import grid_network  # noqa: E402
 
 TICK_PERIOD_S = 0.1
 

@@ -31,7 +31,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.sitl_lockstep import lockstep_rtf
-from sitl.flavours import FLAVOURS, Msg
+from sitl.firmware.flavours import FLAVOURS, Msg
 from sitl.mavlink_io import MSG_CLASSES, PACKERS, Geodesy, frame_bytes
 from sitl.sensors import ADSB_DEFAULT, OBSTACLE_DEFAULT
 from sitl.server import ADSB_OFF, OBSTACLES_OFF, BackgroundSitl, Sitl, SitlConfig, VehicleSpec

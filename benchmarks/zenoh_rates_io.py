@@ -1,8 +1,8 @@
 """Vehicle-state message rates over Zenoh on loopback, with several publisher processes.
 
 Starts ``--processes`` publisher processes, each publishing ``--vehicles`` vehicle states at
-``--rate-hz`` (protocols.wire encoding, key ``skylane/<net>/vehicle/<id>/state``), and one
-subscriber (this process) that decodes every message with protocols.wire.decode. Optionally
+``--rate-hz`` (protocols.wire.state encoding, key ``skylane/<net>/vehicle/<id>/state``), and one
+subscriber (this process) that decodes every message with protocols.wire.state.decode. Optionally
 (``--router``) everything goes through a Zenoh router process instead of peer-to-peer (the
 deployment of docs/scaling.md: one router per region). All on tcp/127.0.0.1, multicast
 scouting off, explicit endpoints.

@@ -6,7 +6,8 @@ least T = ``entry_period_s`` apart, so no window of length T sees more than M en
 event is admitted only if
 
 * Prop. 3 holds for the event's group on its own: ``M κ + M(M-1) γ <= c* (1 - λ/T)``
-  (κ, γ from :func:`protocols.entry.group_kappa_gamma` of the group's entry states), else the
+  (κ, γ from :func:`protocols.control.entry.group_kappa_gamma` of the group's entry states), else
+  the
   request is **denied** with the two numbers in the reason; and
 * the link's live Hamiltonian, carried forward with Prop. 1 (``H(t) <= λ H(t0) / (t - t0)``,
   never above H(t0)) through the events already granted, plus the event's entry energy
@@ -28,8 +29,8 @@ from typing import Any
 import numpy as np
 
 from protocols import Link, Problem, ProtocolRejected
-from protocols.entry import group_kappa_gamma, m_max
-from protocols.link import FloatArray
+from protocols.control.entry import group_kappa_gamma, m_max
+from protocols.document.link import FloatArray
 
 ADMISSION_SCHEMA = "skylane.admission/1"
 KappaGamma = Callable[[FloatArray, FloatArray, Link], tuple[float, float]]
@@ -114,9 +115,9 @@ class Admission:
     link : Link
         The link (T, M from its entry schedule).
     c_star : float
-        Energy level c* below which C1-C3 hold (protocols.safety).
+        Energy level c* below which C1-C3 hold (protocols.control.safety).
     lambda_s : float
-        Prop. 1's λ for this link (protocols.lam.estimate_lambda, its max), s.
+        Prop. 1's λ for this link (protocols.control.lam.estimate_lambda, its max), s.
     clock : callable
         Returns the current Unix time, s.
     lead_s : float
@@ -182,7 +183,7 @@ class Admission:
         return kappa, gamma, m * kappa + m * (m - 1) * gamma
 
     def _m_max(self, kappa: float, gamma: float) -> int:
-        """Prop. 3's largest group for these entry energies (protocols.entry.m_max)."""
+        """Prop. 3's largest group for these entry energies (protocols.control.entry.m_max)."""
         return m_max(kappa, gamma, self.c_star, self.lambda_s, self.period_s)
 
     def _decay(self, h: float, dt_s: float) -> float:

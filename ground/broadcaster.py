@@ -13,9 +13,10 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import replace
 from typing import Any
 
-from protocols import Link, Network, Problem, ProtocolRejected, link_to_document, parse_link, topics
-from protocols.geometry import junction_problems
-from protocols.signing import Signer
+from protocols import Link, Network, Problem, ProtocolRejected, link_to_document, parse_link
+from protocols.document.geometry import junction_problems
+from protocols.wire import topics
+from protocols.wire.signing import Signer
 
 from .network import route_document, route_problems
 
@@ -28,7 +29,7 @@ def protocol_bytes(link: Link, signer: Signer | None = None) -> bytes:
     Without a signer: its ``skylane.link/1`` document as JSON with sorted keys and no
     whitespace, so the bytes are a function of the link alone. With one (``skylane ground
     --key``): the canonical bytes of its signed ``skylane.signed/1`` envelope
-    (:meth:`protocols.signing.Signer.encode`, docs/signing.md).
+    (:meth:`protocols.wire.signing.Signer.encode`, docs/signing.md).
     """
     if signer is not None:
         return signer.encode(link)

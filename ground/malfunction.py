@@ -2,7 +2,7 @@
 
 The statistic is the velocity change the APF law does not explain. Over a window of W
 seconds of the vehicle's samples (t_k, p_k, u_k), with u_k the law's acceleration for its
-state and its neighbours' at t_k (protocols.apf.acceleration),
+state and its neighbours' at t_k (protocols.control.apf.acceleration),
 
     r = (p(t) - p(t - W)) - ∫ u dt        (trapezoid over the samples)
 
@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from protocols.link import FloatArray
+from protocols.document.link import FloatArray
 
 
 @dataclass(frozen=True)

@@ -5,10 +5,10 @@ time, for staleness and admission), while the dynamics use each state's own ``t_
 (so a SITL running faster than real time is judged in its own time).
 
 Per tick and per link, from every fresh vehicle's lat/lon/alt and NED velocity converted to
-the link frame (protocols.frames; the vehicle's own ``q_link_m`` is not trusted):
-vehicles *inside* are those in the closed tube (protocols.geometry.inside_tube); over them
+the link frame (protocols.document.frames; the vehicle's own ``q_link_m`` is not trusted):
+vehicles *inside* are those in the closed tube (protocols.document.geometry.inside_tube); over them
 the monitor computes min pairwise separation (cKDTree nearest neighbour), min and max speed
-|p|, min wall distance d_in and H (protocols.energy). Alerts, one per episode
+|p|, min wall distance d_in and H (protocols.control.energy). Alerts, one per episode
 (:class:`~ground.alerts.AlertBook`):
 
 * ``separation`` (C1): |q_ij| < d_min, one alert for each of the two vehicles;
@@ -31,12 +31,12 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from protocols import Link
-from protocols.apf import acceleration
-from protocols.energy import hamiltonian
-from protocols.frames import geodetic_to_link, ned_to_link_vectors
-from protocols.geometry import inside_tube
-from protocols.link import FloatArray
-from protocols.wire import VehicleState
+from protocols.control.apf import acceleration
+from protocols.control.energy import hamiltonian
+from protocols.document.frames import geodetic_to_link, ned_to_link_vectors
+from protocols.document.geometry import inside_tube
+from protocols.document.link import FloatArray
+from protocols.wire.state import VehicleState
 
 from .alerts import Alert, AlertBook
 from .malfunction import MalfunctionCriterion, MotionTrack
@@ -130,7 +130,8 @@ class Monitor:
         The links as currently broadcast (replace with :meth:`set_links` after a swap).
     config : MonitorConfig
     acceleration, hamiltonian : callables, optional
-        The APF law and H (protocols.apf.acceleration, protocols.energy.hamiltonian).
+        The APF law and H (protocols.control.apf.acceleration,
+        protocols.control.energy.hamiltonian).
     """
 
     def __init__(

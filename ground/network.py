@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from protocols import Link, Network, Problem, ProtocolRejected, load_document
-from protocols.schema import NAME_PATTERN
+from protocols.document.schema import NAME_PATTERN
 
 ROUTE_SCHEMA = "skylane.route/1"
 _NAME = re.compile(NAME_PATTERN)

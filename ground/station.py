@@ -13,11 +13,12 @@ import threading
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
-from protocols import Link, Network, Problem, ProtocolRejected, link_to_document, parse_link, topics
-from protocols.lam import estimate_lambda
-from protocols.safety import safety_constants
-from protocols.signing import Signer
-from protocols.wire import decode
+from protocols import Link, Network, Problem, ProtocolRejected, link_to_document, parse_link
+from protocols.control.lam import estimate_lambda
+from protocols.control.safety import safety_constants
+from protocols.wire import topics
+from protocols.wire.signing import Signer
+from protocols.wire.state import decode
 
 from .admission import Admission, Decision, parse_request
 from .broadcaster import Broadcaster, Publication
@@ -27,12 +28,13 @@ log = logging.getLogger(__name__)
 
 
 def estimate_lambda_s(link: Link, trials: int = 8, seed: int = 0) -> float:
-    """Prop. 1's λ for ``link``: the max of protocols.lam.estimate_lambda over ``trials``."""
+    """Prop. 1's λ for ``link``: the max of protocols.control.lam.estimate_lambda over
+    ``trials``."""
     return float(estimate_lambda(link, trials=trials, seed=seed).max_s)
 
 
 def c_star_of(link: Link) -> float:
-    """c* of ``link`` (protocols.safety)."""
+    """c* of ``link`` (protocols.control.safety)."""
     return float(safety_constants(link).c_star)
 
 

@@ -27,7 +27,8 @@ from typing import Any
 
 import zenoh
 
-from protocols import topics
+from protocols.wire import topics
+from protocols.wire.zenoh_config import zenoh_reason
 
 from .broadcaster import Publication
 from .station import GroundStation
@@ -49,7 +50,7 @@ def load_config_file(path: str | Path) -> zenoh.Config:
     try:
         return zenoh.Config.from_file(str(path))
     except zenoh.ZError as exc:
-        raise ZenohConfigError(f"Zenoh config {path}: {topics.zenoh_reason(str(exc))}") from None
+        raise ZenohConfigError(f"Zenoh config {path}: {zenoh_reason(str(exc))}") from None
 
 
 def make_config(
@@ -81,7 +82,7 @@ def make_config(
                 config.insert_json5(key, json.dumps(list(endpoints)))
             except zenoh.ZError as exc:
                 raise EndpointError(
-                    f"bad Zenoh endpoint in {list(endpoints)}: {topics.zenoh_reason(str(exc))}"
+                    f"bad Zenoh endpoint in {list(endpoints)}: {zenoh_reason(str(exc))}"
                 ) from None
     return config
 
@@ -112,7 +113,7 @@ def open_session(
         eps = ", ".join([*listen, *connect])
         where = f" with config {config_file}" if config_file is not None else ""
         where += f" on {eps}" if eps else ("" if where else " on the default endpoints")
-        raise EndpointError(f"cannot open Zenoh{where}: {topics.zenoh_reason(str(exc))}") from None
+        raise EndpointError(f"cannot open Zenoh{where}: {zenoh_reason(str(exc))}") from None
 
 
 class GroundNode:

@@ -26,6 +26,7 @@ import numpy as np
 
 from onboard import failsafe as fs
 from onboard import neighbours as nb
+from onboard.autopilot.modes import requested_mode
 from onboard.guidance import (
     GuidanceConfig,
     entering_acceleration,
@@ -36,7 +37,6 @@ from onboard.guidance import (
     speed_window,
     to_guidance,
 )
-from onboard.modes import requested_mode
 from onboard.protocol_cache import ProtocolCache, Verifier, accept_unsigned, offer
 from onboard.types import (
     AdmissionRequest,
@@ -50,9 +50,9 @@ from onboard.types import (
     Outputs,
     OwnTelemetry,
 )
-from protocols.geometry import in_junction, inside_tube
-from protocols.link import Link
-from protocols.potentials import wall_distances_m
+from protocols.control.potentials import wall_distances_m
+from protocols.document.geometry import in_junction, inside_tube
+from protocols.document.link import Link
 
 
 class Phase(StrEnum):

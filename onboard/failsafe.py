@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from onboard.types import AutopilotStatus, ModeRequest, OwnTelemetry
-from protocols.link import FloatArray, Link
+from protocols.document.link import FloatArray, Link
 
 
 @dataclass(frozen=True)

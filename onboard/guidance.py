@@ -1,8 +1,10 @@
 """From own telemetry and neighbours to a :class:`~onboard.types.Guidance`, for one link.
 
 Pure numerics around the protocols package: own state into the link frame
-(:mod:`protocols.frames`, pymap3d underneath), the APF law (:func:`protocols.apf.acceleration_for`),
-the fixed-wing feedback linearisation (:mod:`protocols.kinematics`), back to NED and compass.
+(:mod:`protocols.document.frames`, pymap3d underneath), the APF law
+(:func:`protocols.control.apf.acceleration_for`),
+the fixed-wing feedback linearisation (:mod:`protocols.control.kinematics`), back to NED and
+compass.
 """
 
 from __future__ import annotations
@@ -13,15 +15,15 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from onboard.types import Guidance, OwnTelemetry, SpeedEnvelope
-from protocols.apf import acceleration_for
-from protocols.frames import (
+from protocols.control.apf import acceleration_for
+from protocols.control.kinematics import FixedWingLimits, to_fixed_wing
+from protocols.control.potentials import wall_planes
+from protocols.document.frames import (
     enu_from_link_rotation,
     heading_deg_from_theta,
     ned_to_link_vectors,
 )
-from protocols.kinematics import FixedWingLimits, to_fixed_wing
-from protocols.link import FloatArray, Link
-from protocols.potentials import wall_planes
+from protocols.document.link import FloatArray, Link
 
 
 @dataclass(frozen=True)
@@ -85,7 +87,7 @@ _ROTATIONS_MAX = 4096
 def ned_to_link_rotation(telemetry: OwnTelemetry, link: Link) -> FloatArray:
     """R (3, 3) with ``v_link = v_ned @ R`` at the vehicle (and ``v_ned = v_link @ R.T``).
 
-    From :func:`protocols.frames.ned_to_link_vectors` (the local NED frame turns with
+    From :func:`protocols.document.frames.ned_to_link_vectors` (the local NED frame turns with
     position), evaluated once per 0.001 deg cell and link and cached (a pure memo: same
     inputs, same result), so a step's three vector conversions cost a matrix product each.
     """
@@ -133,7 +135,7 @@ _FRAMES: dict[int, tuple[Link, tuple[float, float, float], FloatArray]] = {}
 
 def _link_frame(link: Link) -> tuple[tuple[float, float, float], FloatArray]:
     """(origin ECEF, C) with ``q = C @ (ecef - origin)``: the same affine map as
-    :func:`protocols.frames.geodetic_to_link` (ECEF -> ENU at the origin -> link axes),
+    :func:`protocols.document.frames.geodetic_to_link` (ECEF -> ENU at the origin -> link axes),
     computed once per link instead of per step."""
     hit = _FRAMES.get(id(link))
     if hit is not None and hit[0] is link:
@@ -152,7 +154,8 @@ def _link_frame(link: Link) -> tuple[tuple[float, float, float], FloatArray]:
 
 
 def position_in_link(lat_deg: float, lon_deg: float, alt_m: float, link: Link) -> FloatArray:
-    """One geodetic point in ``link``'s frame, (3,) m: :func:`protocols.frames.geodetic_to_link`
+    """One geodetic point in ``link``'s frame, (3,) m:
+    :func:`protocols.document.frames.geodetic_to_link`
     without its per-call array and ellipsoid set-up (agrees to ~1e-9 m)."""
     (x0, y0, z0), c = _link_frame(link)
     x, y, z = _ecef_m(lat_deg, lon_deg, alt_m)

@@ -16,8 +16,8 @@ from types import MappingProxyType
 import numpy as np
 
 from onboard.types import NeighbourObservation
-from protocols.frames import geodetic_to_link, ned_to_link_vectors
-from protocols.link import FloatArray, Link
+from protocols.document.frames import geodetic_to_link, ned_to_link_vectors
+from protocols.document.link import FloatArray, Link
 
 
 @dataclass(frozen=True)
@@ -78,7 +78,8 @@ def positions_in_link(
 ) -> FloatArray:
     """Neighbour positions in ``link``'s frame at ``now_s``, shape (k, 3), merged across sources.
 
-    Absolute sightings are converted with :func:`protocols.frames.geodetic_to_link`; relative
+    Absolute sightings are converted with :func:`protocols.document.frames.geodetic_to_link`;
+    relative
     ones are added to own position ``own_q_m`` (own position when the sighting was made is
     approximated by the current one, an error of own speed x sighting age). Sightings with a
     velocity are propagated to ``now_s`` (constant velocity).

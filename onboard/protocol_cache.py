@@ -1,9 +1,10 @@
 """The protocol cache: which version of each link's protocol the executor flies.
 
-Pure. Offers (documents as received) are validated with :func:`protocols.loader.parse_link`;
+Pure. Offers (documents as received) are validated with
+:func:`protocols.document.loader.parse_link`;
 a newer valid version replaces the old one, an invalid, foreign, expired, older or equal one
 is rejected with a logged reason and the old one kept (design.md §3). A document whose
-validity starts more than the clock-skew tolerance (:data:`protocols.signing.DEFAULT_SKEW_S`,
+validity starts more than the clock-skew tolerance (:data:`protocols.wire.signing.DEFAULT_SKEW_S`,
 2 s) in the future is rejected too, as ``skylane protocol verify`` does (issue 6); one within
 the tolerance is flown at once (the ground's clock may run a little ahead of ours).
 
@@ -13,7 +14,8 @@ document the CLI refuses is refused in flight for the same reason.
 
 Signatures: a :data:`Verifier` takes the received document and returns the inner link
 document and the problems found. With ``skylane onboard --trust DIR`` it is
-:func:`protocols.signing.envelope_verifier` over a :class:`protocols.keys.TrustStore` (only
+:func:`protocols.wire.signing.envelope_verifier` over a :class:`protocols.wire.keys.TrustStore`
+(only
 ``skylane.signed/1`` envelopes signed by a key in DIR pass); without, :func:`accept_unsigned`
 takes link documents as they are and envelopes' payloads unchecked (the runner warns once).
 """
@@ -26,11 +28,11 @@ from types import MappingProxyType
 from typing import Any
 
 from onboard.types import Alert, LogLine, ProtocolOffer
-from protocols.canonical import decode_json
+from protocols.document.link import Link
+from protocols.document.loader import parse_link
 from protocols.errors import Problem, ProtocolRejected
-from protocols.link import Link
-from protocols.loader import parse_link
-from protocols.signing import DEFAULT_SKEW_S, SIGNED_SCHEMA, freshness_problems
+from protocols.wire.canonical import decode_json
+from protocols.wire.signing import DEFAULT_SKEW_S, SIGNED_SCHEMA, freshness_problems
 
 ENVELOPE_KEYS = ("key_id", "signature")
 

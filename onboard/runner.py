@@ -19,7 +19,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from onboard.adapters import (
+from onboard.autopilot.adapters import (
     ENVELOPE_PARAMS,
     STREAMS,
     Adapter,
@@ -27,8 +27,9 @@ from onboard.adapters import (
     envelope_from_params,
     stream_requests,
 )
+from onboard.autopilot.commands import EXECUTOR_COMMANDS
+from onboard.autopilot.mavlink_io import EndpointError, MavlinkLink, parse_endpoint
 from onboard.clock import AutopilotClock
-from onboard.commands import EXECUTOR_COMMANDS
 from onboard.executor import (
     COMMANDING,
     ExecutorConfig,
@@ -39,7 +40,6 @@ from onboard.executor import (
 )
 from onboard.failsafe import FailsafeConfig
 from onboard.guidance import GuidanceConfig
-from onboard.mavlink_io import EndpointError, MavlinkLink, parse_endpoint
 from onboard.neighbours import SightingTally
 from onboard.protocol_cache import Verifier, accept_unsigned, offer_from_bytes
 from onboard.types import AutopilotKind, Inputs, ModeRequest, Outputs, ProtocolOffer
@@ -49,11 +49,11 @@ from onboard.zenoh_io import (
     config_connect_endpoints,
     load_config_file,
 )
-from protocols.keys import TrustStore
-from protocols.kinematics import FixedWingLimits
-from protocols.mavlink_signing import load_mavlink_key
-from protocols.signing import envelope_verifier
-from protocols.wire import VehicleState
+from protocols.control.kinematics import FixedWingLimits
+from protocols.wire.keys import TrustStore
+from protocols.wire.mavlink_signing import load_mavlink_key
+from protocols.wire.signing import envelope_verifier
+from protocols.wire.state import VehicleState
 
 MAVLINK_MSG_ID_GLOBAL_POSITION_INT = 33
 
@@ -98,8 +98,8 @@ class RunnerConfig:
 def protocol_verifier(cfg: RunnerConfig) -> Verifier:
     """What checks a received protocol: the ``--trust`` store's signatures, or nothing.
 
-    With ``trust_dir``: :func:`protocols.signing.envelope_verifier` over a
-    :class:`protocols.keys.TrustStore`, which re-reads the directory when it changes (a
+    With ``trust_dir``: :func:`protocols.wire.signing.envelope_verifier` over a
+    :class:`protocols.wire.keys.TrustStore`, which re-reads the directory when it changes (a
     ``.pub`` deleted stops being trusted at the next document, no restart); unsigned
     documents are refused. Without: every document is accepted, and a warning says so once.
 

@@ -4,7 +4,7 @@ Keys (design.md §4), with ``<net>`` the network and ``<id>`` this vehicle::
 
     skylane/<net>/link/<link>/protocol      subscribed per route link, and ``get`` at start
     skylane/<net>/route/<id>                subscribed and ``get`` at start
-    skylane/<net>/vehicle/*/state           neighbours in (protocols.wire), own state out
+    skylane/<net>/vehicle/*/state           neighbours in (protocols.wire.state), own state out
     skylane/<net>/alert/<kind>/<id>         alerts out (JSON)
     skylane/<net>/alive/<id>                liveliness token
 
@@ -29,10 +29,11 @@ import zenoh
 from onboard.neighbours import StateOrder
 from onboard.protocol_cache import offer_from_bytes
 from onboard.types import AdmissionRequest, Alert, NeighbourObservation, ProtocolOffer
-from protocols import topics
 from protocols.errors import ProtocolRejected
-from protocols.faults import FaultConfig, FaultCounters, FaultModel
-from protocols.wire import VehicleState, decode
+from protocols.wire import topics
+from protocols.wire.faults import FaultConfig, FaultCounters, FaultModel
+from protocols.wire.state import VehicleState, decode
+from protocols.wire.zenoh_config import zenoh_reason
 
 log = logging.getLogger("skylane.onboard.zenoh")
 
@@ -50,7 +51,7 @@ def load_config_file(path: str) -> zenoh.Config:
     try:
         return zenoh.Config.from_file(str(path))
     except zenoh.ZError as exc:
-        raise ZenohConfigError(f"Zenoh config {path}: {topics.zenoh_reason(str(exc))}") from None
+        raise ZenohConfigError(f"Zenoh config {path}: {zenoh_reason(str(exc))}") from None
 
 
 def config_connect_endpoints(config: zenoh.Config) -> list[str]:
@@ -89,7 +90,7 @@ def make_config(
                 conf.insert_json5(key, json.dumps(list(endpoints)))
             except zenoh.ZError as exc:
                 raise ZenohConfigError(
-                    f"bad Zenoh endpoint in {list(endpoints)}: {topics.zenoh_reason(str(exc))}"
+                    f"bad Zenoh endpoint in {list(endpoints)}: {zenoh_reason(str(exc))}"
                 ) from None
     return conf
 
@@ -161,7 +162,7 @@ class ZenohIO:
         try:
             self._session = zenoh.open(self._config)
         except zenoh.ZError as exc:
-            reason = topics.zenoh_reason(str(exc))
+            reason = zenoh_reason(str(exc))
             if reason.startswith("Unable to connect"):  # a client with no router or peer up yet
                 raise ZenohNotYetReachable(f"cannot open the Zenoh session: {reason}") from None
             raise OSError(f"cannot open the Zenoh session: {reason}") from None

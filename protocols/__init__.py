@@ -1,13 +1,13 @@
 """skylane protocols: the link model, its validation and the paper's math (pure, vectorised).
 
 Only the model, the errors and the loader are imported here, so that ``import protocols``
-stays light and the math modules (``protocols.apf``, ``protocols.geometry``, ...) are
+stays light and the math modules (``protocols.control.apf``, ``protocols.document.geometry``, ...)
+are
 imported by name where they are used.
 """
 
-from .errors import LinkInfeasible, Problem, ProtocolRejected
-from .link import Faces, Link, Network, Origin
-from .loader import (
+from protocols.document.link import Faces, Link, Network, Origin
+from protocols.document.loader import (
     link_to_document,
     load_document,
     load_link,
@@ -16,6 +16,7 @@ from .loader import (
     parse_link,
     parse_network,
 )
+from protocols.errors import LinkInfeasible, Problem, ProtocolRejected
 
 __all__ = [
     "Faces",

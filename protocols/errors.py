@@ -1,8 +1,23 @@
-"""Typed errors a user can cause. Each carries every problem found, not just the first."""
+"""Typed errors a user can cause. Each carries every problem found, not just the first.
+
+Every error a user can cause and fix (a bad document, file, endpoint, option or config)
+derives from :class:`UserError`; the command line turns each one into one line on stderr
+and exit status 2 (a traceback only with ``--debug``). Code that must tell them apart
+catches the subclass.
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
+
+
+class UserError(Exception):
+    """An error the user caused and can fix: printed as one line (or :meth:`lines`), exit 2."""
+
+    def lines(self) -> list[str]:
+        """The lines the command line prints for this error (one by default)."""
+        return [str(self)]
 
 
 @dataclass(frozen=True)
@@ -25,7 +40,7 @@ class Problem:
         return f"{self.field}: {self.reason}" if self.field else self.reason
 
 
-class ProtocolRejected(ValueError):
+class ProtocolRejected(UserError, ValueError):
     """A protocol or network document failed validation; ``problems`` lists every reason."""
 
     def __init__(self, problems: list[Problem] | tuple[Problem, ...], source: str = "") -> None:
@@ -40,5 +55,26 @@ class ProtocolRejected(ValueError):
         return [prefix + str(p) for p in self.problems]
 
 
-class LinkInfeasible(ValueError):
+class LinkInfeasible(UserError, ValueError):
     """A link or junction whose safety conditions cannot be met (e.g. T <= lambda)."""
+
+
+class FileTooLarge(UserError, ValueError):
+    """A file larger than the limit for what it should hold (never read whole)."""
+
+
+def read_bounded(path: str | Path, limit_bytes: int, what: str = "file") -> bytes:
+    """The bytes of ``path``, refusing a file over ``limit_bytes`` without reading it whole.
+
+    Raises
+    ------
+    FileTooLarge
+        The file holds more than ``limit_bytes``.
+    OSError
+        It cannot be opened or read (its message names the path).
+    """
+    with open(path, "rb") as f:
+        data = f.read(limit_bytes + 1)
+    if len(data) > limit_bytes:
+        raise FileTooLarge(f"{path}: {what} larger than {limit_bytes} bytes")
+    return data

@@ -1,6 +1,6 @@
 """One SITL vehicle's MAVLink 2 signing state, as ArduPilot keeps it per channel.
 
-The signature math and the replay guard are :mod:`protocols.mavlink_signing`'s; this module
+The signature math and the replay guard are :mod:`protocols.wire.mavlink_signing`'s; this module
 adds what the emulated autopilot does around them: its key (``--mavlink-key`` or
 SETUP_SIGNING, applied as ``GCS_Signing.cpp``'s ``load_signing_key`` does), outgoing
 timestamps on the simulated clock, and counting and logging what it drops. Bytes in, bytes
@@ -14,7 +14,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from protocols.mavlink_signing import (
+from protocols.wire.mavlink_signing import (
     MavlinkSigner,
     Verdict,
     key_fingerprint,

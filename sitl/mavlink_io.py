@@ -24,8 +24,10 @@ import pymap3d
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from pymavlink.generator import mavcrc
 
-from protocols.mavlink_signing import IFLAG_SIGNED
-from sitl.autopilot_types import (
+from protocols.wire.mavlink_signing import IFLAG_SIGNED
+from sitl.firmware.flavours import Frame, Msg
+from sitl.firmware.params import ParamValue
+from sitl.firmware.requests import (
     Ack,
     AttitudeTarget,
     CommandRequest,
@@ -42,9 +44,7 @@ from sitl.autopilot_types import (
     SetModeRequest,
     StatusText,
 )
-from sitl.flavours import Frame, Msg
 from sitl.link_signing import LinkSigning, SetupSigning
-from sitl.params import ParamValue
 
 log = logging.getLogger(__name__)
 

@@ -4,7 +4,7 @@ Both models work on arrays over all N vehicles of a :class:`sitl.swarm.Swarm` (l
 frame about home, metres, z up; angles CCW from east). They are pure: arrays in, arrays out,
 no clock, no I/O, no per-vehicle Python loop. The swarm owns the state and the commands.
 
-Fixed-wing: the paper's eq. (1) (``protocols.vehicle_kinematics``) under an emulated inner
+Fixed-wing: the paper's eq. (1) (``protocols.control.vehicle_kinematics``) under an emulated inner
 loop. The loop turns commands into the paper's inputs (a, turn rate, delta) with first-order
 responses and limits:
 
@@ -50,8 +50,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from protocols.link import FloatArray
-from protocols.vehicle_kinematics import THETA, V, W, Z, step_hold, wrap_pi
+from protocols.control.vehicle_kinematics import THETA, V, W, Z, step_hold, wrap_pi
+from protocols.document.link import FloatArray
 
 BoolArray = npt.NDArray[np.bool_]
 IntArray = npt.NDArray[np.int8]

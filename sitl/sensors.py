@@ -25,7 +25,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.spatial import cKDTree
 
-from protocols.link import FloatArray
+from protocols.document.link import FloatArray
 
 IntArray = npt.NDArray[np.int64]
 T = TypeVar("T")

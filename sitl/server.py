@@ -21,12 +21,12 @@ from pathlib import Path
 
 import numpy as np
 
-from protocols.faults import FaultConfig
-from sitl.autopilot import Autopilot, AutopilotConfig
-from sitl.autopilot_types import Reply, SendMessage, StatusText
+from protocols.wire.faults import FaultConfig
 from sitl.clock import FixedStepper, RealtimeClock
-from sitl.firmware import make_autopilot
-from sitl.flavours import STREAMABLE, Flavour, Msg, Severity
+from sitl.firmware.autopilot import Autopilot, AutopilotConfig
+from sitl.firmware.families import make_autopilot
+from sitl.firmware.flavours import STREAMABLE, Flavour, Msg, Severity
+from sitl.firmware.requests import Reply, SendMessage, StatusText
 from sitl.link_signing import SetupSigning
 from sitl.mavlink_io import Geodesy, VehicleLink, tlog_record
 from sitl.models import FixedWingParams, MulticopterParams

@@ -19,8 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from protocols.link import FloatArray
-from protocols.vehicle_kinematics import THETA, V, W, state_from_velocity
+from protocols.control.vehicle_kinematics import THETA, V, W, state_from_velocity
+from protocols.document.link import FloatArray
 from sitl import models
 from sitl.models import (
     FLYING,

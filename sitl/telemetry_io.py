@@ -15,8 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from sitl.autopilot import Autopilot
-from sitl.flavours import Msg
+from sitl.firmware.autopilot import Autopilot
+from sitl.firmware.flavours import Msg
 from sitl.mavlink_io import PACKERS, Geodesy, VehicleLink
 from sitl.sensors import AdsbReports, Detections, enu_to_body_frd
 from sitl.swarm import Swarm

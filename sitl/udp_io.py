@@ -6,8 +6,8 @@ on ``udpin://0.0.0.0:14540`` hears vehicle 1). ``udpin://HOST:PORT``: vehicle i 
 HOST:PORT+i and sends to the address that last sent it a datagram (nothing before that).
 
 Fault injection (``skylane sitl --loss/--jitter-ms/...``, the demo's ``--loss``): with a
-:class:`protocols.faults.FaultConfig`, every datagram in either direction goes through a
-seeded :class:`protocols.faults.FaultModel` of its own (vehicle i's stream keys ``(i, 0)``
+:class:`protocols.wire.faults.FaultConfig`, every datagram in either direction goes through a
+seeded :class:`protocols.wire.faults.FaultModel` of its own (vehicle i's stream keys ``(i, 0)``
 from the vehicle, ``(i, 1)`` to it), which drops, delays (``loop.call_later``), duplicates
 and reorders it. Delays are in simulated time: ``time_scale`` simulated seconds pass per
 wall second, so a 50 ms jitter is 50 simulated ms at any speed-up. A vehicle learns its
@@ -23,7 +23,7 @@ import socket
 from collections.abc import Callable
 from typing import Any
 
-from protocols.faults import FaultConfig, FaultCounters, FaultModel, total
+from protocols.wire.faults import FaultConfig, FaultCounters, FaultModel, total
 from sitl.server import Endpoint, SitlError
 
 log = logging.getLogger(__name__)

@@ -18,14 +18,14 @@ from protocols.errors import LinkInfeasible, ProtocolRejected
 
 # name -> "module:attribute" of a click command or group
 COMMANDS: dict[str, str] = {
-    "capacity": "skylane.cmd_capacity:capacity",
-    "ground": "skylane.cmd_ground:ground",
-    "keys": "skylane.cmd_keys:keys",
-    "link": "skylane.cmd_link:link",
-    "sitl": "skylane.cmd_sitl:sitl",
-    "onboard": "skylane.cmd_onboard:onboard",
-    "demo": "skylane.cmd_demo:demo",
-    "protocol": "skylane.cmd_protocol:protocol",
+    "capacity": "skylane.commands.capacity:capacity",
+    "ground": "skylane.commands.ground:ground",
+    "keys": "skylane.commands.keys:keys",
+    "link": "skylane.commands.link:link",
+    "sitl": "skylane.commands.sitl:sitl",
+    "onboard": "skylane.commands.onboard:onboard",
+    "demo": "skylane.commands.demo:demo",
+    "protocol": "skylane.commands.protocol:protocol",
 }
 
 

@@ -24,8 +24,8 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from protocols.keys import private_key_from_seed, private_key_pem, public_key_pem  # noqa: E402
-from protocols.signing import _seal, canonical_json, key_id_of  # noqa: E402
+from protocols.wire.keys import private_key_from_seed, private_key_pem, public_key_pem  # noqa: E402
+from protocols.wire.signing import _seal, canonical_json, key_id_of  # noqa: E402
 
 OUT = ROOT / "tests" / "data" / "bad-protocols"
 KEYS = ROOT / "tests" / "data" / "keys"

@@ -9,8 +9,8 @@ from typing import Any
 
 import pytest
 
-from protocols.faults import FaultConfig
-from skylane.demo import DemoOptions, run
+from protocols.wire.faults import FaultConfig
+from skylane.demo.orchestrator import DemoOptions, run
 
 LOSS = 0.2
 

@@ -1,6 +1,6 @@
 """End to end: the paper's experiment through Zenoh and MAVLink (issue 5 Checks).
 
-Each scenario runs ``skylane.demo.run`` once (separate OS processes: ground, SITL,
+Each scenario runs ``skylane.demo.orchestrator.run`` once (separate OS processes: ground, SITL,
 executor hosts, a rogue script) at a speed-up and the tests read its report.json. Nothing
 here sleeps: the demo's own processes wait on the shared simulated clock, and every result
 is checked after the run.
@@ -14,7 +14,7 @@ from typing import Any
 
 import pytest
 
-from skylane.demo import DemoOptions, run
+from skylane.demo.orchestrator import DemoOptions, run
 
 SPEEDUP = 4.0
 

@@ -33,8 +33,8 @@ from ground.network import load_network_file  # noqa: E402
 from ground.station import GroundStation  # noqa: E402
 from ground.zenoh_io import GroundNode, open_session, send_route  # noqa: E402
 from onboard.zenoh_io import ZenohIO, make_config  # noqa: E402
-from protocols.keys import generate_private_key  # noqa: E402
-from protocols.signing import Signer, key_id_of, open_envelope  # noqa: E402
+from protocols.wire.keys import generate_private_key  # noqa: E402
+from protocols.wire.signing import Signer, key_id_of, open_envelope  # noqa: E402
 from skylane.cli import main  # noqa: E402
 from skylane.zenoh_security import (  # noqa: E402
     make_ca,

@@ -11,8 +11,8 @@ from typing import Any
 import numpy as np
 
 from protocols import Link, parse_link
-from protocols.frames import link_to_geodetic, link_to_ned_vectors
-from protocols.wire import VehicleState
+from protocols.document.frames import link_to_geodetic, link_to_ned_vectors
+from protocols.wire.state import VehicleState
 
 ROOT = Path(__file__).resolve().parents[2]
 EXAMPLES = ROOT / "examples"

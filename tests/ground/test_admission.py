@@ -10,8 +10,8 @@ from numpy.testing import assert_allclose
 
 from ground.admission import Admission, EntryRequest, parse_request
 from protocols import ProtocolRejected
-from protocols.entry import group_kappa_gamma, m_max
-from protocols.safety import safety_constants
+from protocols.control.entry import group_kappa_gamma, m_max
+from protocols.control.safety import safety_constants
 
 LAMBDA_S = 5.0  # a given λ: the decisions are checked against it, whatever its value
 

@@ -14,7 +14,8 @@ from ground.broadcaster import Broadcaster, protocol_bytes
 from ground.malfunction import MalfunctionCriterion, MotionTrack
 from ground.network import load_network_file, load_routes, parse_routes
 from ground.station import GroundStation
-from protocols import ProtocolRejected, link_to_document, parse_link, parse_network, topics
+from protocols import ProtocolRejected, link_to_document, parse_link, parse_network
+from protocols.wire import topics
 
 
 def test_protocol_bytes_round_trip_and_cover_every_link(demo_network) -> None:
@@ -139,8 +140,8 @@ def test_motion_track_residual_is_the_unexplained_acceleration() -> None:
 def test_with_a_signer_every_publication_is_a_verifiable_envelope(demo_network, tmp_path) -> None:
     """`skylane ground --key`: what the ground puts (and answers) verifies against the key's
     trust store, and a swap is signed too."""
-    from protocols.keys import TrustStore, load_private_key, write_key_pair
-    from protocols.signing import Signer, verify_envelope
+    from protocols.wire.keys import TrustStore, load_private_key, write_key_pair
+    from protocols.wire.signing import Signer, verify_envelope
 
     pair = write_key_pair(tmp_path)
     signer = Signer(load_private_key(pair.private_path))

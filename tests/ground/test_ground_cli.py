@@ -111,7 +111,7 @@ def test_help_explains_every_option() -> None:
 
 def test_the_real_process_serves_reloads_and_stops_on_sigterm(tmp_path: Path) -> None:
     from ground.zenoh_io import open_session, query_json
-    from protocols import topics
+    from protocols.wire import topics
 
     network = tmp_path / "link.json"
     doc = paper_doc()

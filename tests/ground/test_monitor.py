@@ -8,8 +8,8 @@ from ground_testkit import link_from, paper_doc, state_of
 from numpy.testing import assert_allclose
 
 from ground.monitor import Monitor, MonitorConfig
-from protocols.energy import hamiltonian
-from protocols.sim import step
+from protocols.control.energy import hamiltonian
+from protocols.control.sim import step
 
 
 def feed(mon, link, clock, vehicles, seq=0, **kw):  # type: ignore[no-untyped-def]
@@ -121,7 +121,7 @@ def test_handover_to_a_next_link_is_not_rogue(demo_network, clock) -> None:
     mon.authorise("a", "F1", clock.t)
     assert feed(mon, f1, clock, [("a", [600.0, 0.0, 0.0], f1.v_hat_mps)]) == []
     clock.t += 1.0
-    from protocols.frames import link_to_link
+    from protocols.document.frames import link_to_link
 
     q_t1 = link_to_link(np.array([[100.0, 0.0, 0.0]]), t1, t1)[0]
     assert feed(mon, t1, clock, [("a", q_t1, t1.v_hat_mps)], seq=1) == []
@@ -210,7 +210,7 @@ def test_compliant_track_from_the_simulator_raises_nothing(paper_link, clock) ->
 
 def test_a_lagging_but_compliant_autopilot_is_not_a_malfunction(paper_link, clock) -> None:
     """The law followed through a 2 s first-order lag (a slow airspeed loop), with noise."""
-    from protocols.apf import acceleration
+    from protocols.control.apf import acceleration
 
     rng = np.random.default_rng(11)
     n, dt_s, tau_s = 5, 0.02, 2.0

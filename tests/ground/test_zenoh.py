@@ -12,7 +12,8 @@ import pytest
 from ground_testkit import state_of
 
 from ground.zenoh_io import query_json, send_route, send_swap
-from protocols import parse_link, topics
+from protocols import parse_link
+from protocols.wire import topics
 
 pytestmark = pytest.mark.timeout(30)
 

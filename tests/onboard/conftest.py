@@ -12,7 +12,7 @@ from typing import Any
 import pytest
 
 from protocols import parse_link
-from protocols.link import Link
+from protocols.document.link import Link
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -14,15 +14,15 @@ from typing import Any
 
 import numpy as np
 
-from onboard.adapters import stream_requests
-from onboard.mavlink_io import MavlinkLink, parse_endpoint
+from onboard.autopilot.adapters import stream_requests
+from onboard.autopilot.mavlink_io import MavlinkLink, parse_endpoint
 from onboard.runner import Runner, RunnerConfig, build_runner, envelope_param_names
 from onboard.types import ProtocolOffer
 from protocols import parse_link
-from protocols.frames import geodetic_to_link, link_to_geodetic, ned_to_link_vectors
-from protocols.link import Link
-from sitl.autopilot import AutopilotConfig
-from sitl.flavours import FLAVOURS
+from protocols.document.frames import geodetic_to_link, link_to_geodetic, ned_to_link_vectors
+from protocols.document.link import Link
+from sitl.firmware.autopilot import AutopilotConfig
+from sitl.firmware.flavours import FLAVOURS
 from sitl.mavlink_io import Geodesy
 from sitl.sensors import SensorConfig
 from sitl.server import Sitl, SitlConfig, VehicleSpec

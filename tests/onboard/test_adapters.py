@@ -1,4 +1,5 @@
-"""onboard.adapters and onboard.modes: the right MAVLink commands, masks and mode numbers."""
+"""onboard.autopilot.adapters and onboard.autopilot.modes: the right MAVLink commands, masks and
+mode numbers."""
 
 from __future__ import annotations
 
@@ -9,8 +10,8 @@ import pymap3d
 import pytest
 from numpy.testing import assert_allclose
 
-from onboard.adapters import Adapter, AdapterMemo, envelope_from_params, stream_requests
-from onboard.commands import (
+from onboard.autopilot.adapters import Adapter, AdapterMemo, envelope_from_params, stream_requests
+from onboard.autopilot.commands import (
     MAV_CMD_DO_SET_MODE,
     MAV_CMD_GUIDED_CHANGE_ALTITUDE,
     MAV_CMD_GUIDED_CHANGE_HEADING,
@@ -23,7 +24,7 @@ from onboard.commands import (
     PositionTargetGlobalInt,
     PositionTargetLocalNed,
 )
-from onboard.modes import custom_mode, detect, mode_name
+from onboard.autopilot.modes import custom_mode, detect, mode_name
 from onboard.types import AutopilotKind, Guidance, ModeRequest, OwnTelemetry, SpeedEnvelope
 
 G = Guidance(
@@ -209,7 +210,7 @@ def test_stream_requests_ask_for_position_at_20_hz() -> None:
 
 
 def test_px4_streams_the_executor_never_reads_are_turned_off() -> None:
-    from onboard.adapters import PX4_UNUSED_STREAMS
+    from onboard.autopilot.adapters import PX4_UNUSED_STREAMS
 
     for kind in AutopilotKind:
         reqs = {int(c.params[0]): c.params[1] for c in stream_requests(kind)}

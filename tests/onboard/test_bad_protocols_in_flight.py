@@ -24,9 +24,9 @@ from lockstep_kit import Lockstep
 
 from onboard.executor import Phase
 from onboard.protocol_cache import offer_from_bytes
-from protocols.keys import TrustStore
-from protocols.potentials import wall_distances_m
-from protocols.signing import envelope_verifier
+from protocols.control.potentials import wall_distances_m
+from protocols.wire.keys import TrustStore
+from protocols.wire.signing import envelope_verifier
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 BAD = DATA / "bad-protocols"

@@ -17,8 +17,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from onboard.adapters import Adapter, AdapterMemo
-from onboard.commands import (
+from onboard.autopilot.adapters import Adapter, AdapterMemo
+from onboard.autopilot.commands import (
     MAV_CMD_GUIDED_CHANGE_ALTITUDE,
     MAV_CMD_GUIDED_CHANGE_HEADING,
     MAV_CMD_GUIDED_CHANGE_SPEED,
@@ -36,9 +36,9 @@ from onboard.types import (
     SpeedEnvelope,
 )
 from protocols import parse_link
-from protocols.frames import link_to_geodetic
-from protocols.kinematics import FixedWingLimits
-from protocols.link import Link
+from protocols.control.kinematics import FixedWingLimits
+from protocols.document.frames import link_to_geodetic
+from protocols.document.link import Link
 from sitl.models import FixedWingParams
 from sitl.swarm import Swarm
 

@@ -18,7 +18,7 @@ from numpy.testing import assert_allclose
 
 from onboard.guidance import GuidanceConfig, entering_acceleration
 from protocols import load_link
-from protocols.kinematics import to_fixed_wing
+from protocols.control.kinematics import to_fixed_wing
 
 ROOT = Path(__file__).resolve().parents[2]
 LINK = load_link(ROOT / "examples" / "paper-link.json")  # v_hat (10, 0, 0), walls |y|, |z| <= 40

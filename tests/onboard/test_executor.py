@@ -26,9 +26,9 @@ from onboard.types import (
     SpeedEnvelope,
 )
 from protocols import parse_link
-from protocols.frames import link_to_geodetic, link_to_link, link_to_ned_vectors
-from protocols.kinematics import FixedWingLimits
-from protocols.link import Link
+from protocols.control.kinematics import FixedWingLimits
+from protocols.document.frames import link_to_geodetic, link_to_link, link_to_ned_vectors
+from protocols.document.link import Link
 
 T0 = 1_765_600_000.0
 KEY = "skylane/purdue-demo/link/L1/protocol"

@@ -24,8 +24,8 @@ import pytest
 from lockstep_kit import Lockstep
 
 from onboard.executor import Phase
-from protocols.energy import hamiltonian
-from protocols.safety import safety_constants
+from protocols.control.energy import hamiltonian
+from protocols.control.safety import safety_constants
 
 GAP_M = 11.0  # > r* = 10.49 m of the paper's link
 LATERAL = [(0.0, 0.0), (-GAP_M, 0.0), (GAP_M, 0.0), (0.0, -GAP_M), (0.0, GAP_M)]  # (y, z)

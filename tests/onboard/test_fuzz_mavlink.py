@@ -28,9 +28,9 @@ from hypothesis import given
 from hypothesis import strategies as st
 from mavlink_fuzz_kit import FRAMES, LONG, fuzz_settings, garbage, mav, message, pack
 
-from onboard.adapters import Adapter, AdapterMemo, envelope_from_params
+from onboard.autopilot.adapters import Adapter, AdapterMemo, envelope_from_params
+from onboard.autopilot.mavlink_io import MavlinkLink, TelemetryStore, _Datagram, parse_endpoint
 from onboard.executor import COMMANDING, Phase
-from onboard.mavlink_io import MavlinkLink, TelemetryStore, _Datagram, parse_endpoint
 from onboard.protocol_cache import ProtocolCache
 from onboard.runner import Runner, RunnerConfig, build_runner
 from onboard.types import (
@@ -44,7 +44,7 @@ from onboard.types import (
     SpeedEnvelope,
 )
 from protocols import parse_link
-from protocols.frames import link_to_geodetic
+from protocols.document.frames import link_to_geodetic
 
 ROOT = Path(__file__).resolve().parents[2]
 DOC = json.loads((ROOT / "examples" / "paper-link.json").read_text())

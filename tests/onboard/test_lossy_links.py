@@ -19,9 +19,9 @@ from onboard.neighbours import NeighbourTable, StateOrder, positions_in_link, up
 from onboard.types import AutopilotStatus, Inputs, NeighbourObservation, OwnTelemetry
 from onboard.zenoh_io import ZenohIO
 from protocols import parse_link
-from protocols.faults import FaultConfig
-from protocols.frames import link_to_geodetic, link_to_ned_vectors
-from protocols.wire import VehicleState
+from protocols.document.frames import link_to_geodetic, link_to_ned_vectors
+from protocols.wire.faults import FaultConfig
+from protocols.wire.state import VehicleState
 from tests.onboard.test_executor import Flight, config, telemetry
 
 
@@ -191,7 +191,7 @@ def test_zenoh_state_shim_delays_drops_and_the_order_filter_cleans_up() -> None:
 
 def test_executor_flies_through_a_lossy_telemetry_stream_without_failsafe(make_doc) -> None:  # type: ignore[no-untyped-def]
     # 20 Hz telemetry with 25% loss and 0-50 ms delay, steps at arrivals and every 0.1 s
-    from protocols.faults import FaultModel
+    from protocols.wire.faults import FaultModel
 
     f = Flight(config(), [make_doc()], "GUIDED")
     link = parse_link(make_doc())

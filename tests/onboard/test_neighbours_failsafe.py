@@ -9,7 +9,7 @@ from numpy.testing import assert_allclose
 from onboard import failsafe as fs
 from onboard.neighbours import NeighbourTable, positions_in_link, update
 from onboard.types import AutopilotStatus, ModeRequest, NeighbourObservation, OwnTelemetry
-from protocols.frames import link_to_geodetic
+from protocols.document.frames import link_to_geodetic
 
 
 def _abs(link, source, nid, t_s, q, vel_ned=None):  # type: ignore[no-untyped-def]

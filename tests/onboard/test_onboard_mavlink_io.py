@@ -1,4 +1,4 @@
-"""onboard.mavlink_io: endpoints, decoding, companion manners, garbage, over real UDP."""
+"""onboard.autopilot.mavlink_io: endpoints, decoding, companion manners, garbage, over real UDP."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ import time
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from onboard.commands import CommandInt, PositionTargetLocalNed
-from onboard.mavlink_io import (
+from onboard.autopilot.commands import CommandInt, PositionTargetLocalNed
+from onboard.autopilot.mavlink_io import (
     EndpointError,
     MavlinkLink,
     TelemetryDecoder,

@@ -22,14 +22,14 @@ from typing import Any
 import numpy as np
 import pytest
 
+from onboard.autopilot.mavlink_io import EndpointError
 from onboard.executor import Phase
-from onboard.mavlink_io import EndpointError
 from onboard.runner import RunnerConfig, start
 from protocols import parse_link
-from protocols.frames import link_to_geodetic
-from protocols.mavlink_signing import write_mavlink_key
-from sitl.autopilot import AutopilotConfig
-from sitl.flavours import FLAVOURS
+from protocols.document.frames import link_to_geodetic
+from protocols.wire.mavlink_signing import write_mavlink_key
+from sitl.firmware.autopilot import AutopilotConfig
+from sitl.firmware.flavours import FLAVOURS
 from sitl.mavlink_io import Geodesy
 from sitl.server import BackgroundSitl, SitlConfig, VehicleSpec
 from sitl.udp_io import free_udp_port_base

@@ -22,7 +22,7 @@ import zenoh
 from onboard.runner import RunnerConfig, start
 from onboard.zenoh_io import make_config
 from protocols import parse_link
-from protocols.frames import link_to_geodetic
+from protocols.document.frames import link_to_geodetic
 
 ROOT = Path(__file__).resolve().parents[2]
 

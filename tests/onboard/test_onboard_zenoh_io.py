@@ -13,7 +13,7 @@ import zenoh
 
 from onboard.types import Alert
 from onboard.zenoh_io import ZenohIO, make_config, parse_route
-from protocols.wire import VehicleState
+from protocols.wire.state import VehicleState
 
 NET = "testnet"
 

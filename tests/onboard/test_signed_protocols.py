@@ -31,9 +31,9 @@ from onboard.protocol_cache import ProtocolCache, accept_unsigned, offer
 from onboard.runner import RunnerConfig, protocol_verifier, start
 from onboard.types import ProtocolOffer
 from protocols import parse_link
-from protocols.frames import link_to_geodetic
-from protocols.keys import TrustStore, generate_private_key, load_private_key, write_key_pair
-from protocols.signing import Signer, canonical_json, envelope_verifier
+from protocols.document.frames import link_to_geodetic
+from protocols.wire.keys import TrustStore, generate_private_key, load_private_key, write_key_pair
+from protocols.wire.signing import Signer, canonical_json, envelope_verifier
 
 ROOT = Path(__file__).resolve().parents[2]
 LINK_FILE = ROOT / "examples" / "paper-link.json"

@@ -9,10 +9,10 @@ from lockstep_kit import STEP_S, T0, Lockstep
 
 from onboard.executor import Phase
 from protocols import parse_link
-from protocols.energy import hamiltonian
-from protocols.frames import link_to_geodetic
-from protocols.geometry import in_junction
-from protocols.potentials import wall_distances_m
+from protocols.control.energy import hamiltonian
+from protocols.control.potentials import wall_distances_m
+from protocols.document.frames import link_to_geodetic
+from protocols.document.geometry import in_junction
 
 PAPER_START = [((50.0, 28.0, -12.0), 14.0)]
 
@@ -146,7 +146,7 @@ def test_vehicles_entering_together_keep_separation(make_doc, count: int, sensin
     gap = 6.0 if count == 2 else 10.0
     starts = [((30.0 + gap * (k // 2), gap * ((k % 2) - 0.5), 0.0), 10.0) for k in range(count)]
     world = Lockstep([doc], "arducopter", starts, ("L1",), sensing=sensing)
-    from protocols.safety import safety_constants
+    from protocols.control.safety import safety_constants
 
     q0 = np.array([q for q, _ in starts])
     p0 = np.tile(world.links["L1"].v_hat_mps, (count, 1))

@@ -26,9 +26,9 @@ from onboard.executor import Phase
 from onboard.runner import RunnerConfig, start
 from onboard.zenoh_io import make_config
 from protocols import parse_link
-from protocols.frames import link_to_geodetic
-from sitl.autopilot import AutopilotConfig
-from sitl.flavours import FLAVOURS
+from protocols.document.frames import link_to_geodetic
+from sitl.firmware.autopilot import AutopilotConfig
+from sitl.firmware.flavours import FLAVOURS
 from sitl.mavlink_io import Geodesy
 from sitl.server import BackgroundSitl, SitlConfig, VehicleSpec
 from sitl.udp_io import free_udp_port_base

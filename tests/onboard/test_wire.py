@@ -1,4 +1,4 @@
-"""protocols.wire: the skylane.state/1 encoding round-trips and refuses malformed input."""
+"""protocols.wire.state: the skylane.state/1 encoding round-trips and refuses malformed input."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from protocols.errors import ProtocolRejected
-from protocols.wire import SCHEMA, VehicleState, decode
+from protocols.wire.state import SCHEMA, VehicleState, decode
 
 STATE = VehicleState(
     vehicle="uav1",

@@ -6,16 +6,16 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from protocols.apf import (
+from protocols.control.apf import (
     SMALL_N,
     acceleration,
     acceleration_all_pairs,
     acceleration_for,
     pair_acceleration,
 )
-from protocols.energy import boundary_energy, pairwise_energy
-from protocols.link import FloatArray, Link
-from protocols.neighbours import CellList, build_cell_list, pairs_within
+from protocols.control.energy import boundary_energy, pairwise_energy
+from protocols.control.neighbours import CellList, build_cell_list, pairs_within
+from protocols.document.link import FloatArray, Link
 
 
 def tube_cloud(n: int, seed: int, spacing_m: float, half_width_m: float = 40.0) -> FloatArray:

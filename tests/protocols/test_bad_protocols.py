@@ -11,8 +11,8 @@ from typing import Any
 import pytest
 
 from protocols import ProtocolRejected
-from protocols.keys import TrustStore
-from protocols.signing import verify_envelope
+from protocols.wire.keys import TrustStore
+from protocols.wire.signing import verify_envelope
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 BAD = DATA / "bad-protocols"

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from protocols.apf import acceleration
-from protocols.energy import hamiltonian, hamiltonian_parts, pairwise_energy
-from protocols.link import FloatArray, Link
-from protocols.potentials import psi, sigma_norm
-from protocols.sim import simulate
+from protocols.control.apf import acceleration
+from protocols.control.energy import hamiltonian, hamiltonian_parts, pairwise_energy
+from protocols.control.potentials import psi, sigma_norm
+from protocols.control.sim import simulate
+from protocols.document.link import FloatArray, Link
 
 
 def tube_cloud(n: int, seed: int, spacing_m: float) -> FloatArray:

@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from protocols import frames
-from protocols.entry import (
+from protocols.control.entry import (
     M_CAP,
     best_period,
     certified_per_hour,
@@ -18,8 +17,9 @@ from protocols.entry import (
     m_max,
     transition,
 )
-from protocols.link import Link, frozen_array
-from protocols.potentials import psi, sigma_norm_of_distance
+from protocols.control.potentials import psi, sigma_norm_of_distance
+from protocols.document import frames
+from protocols.document.link import Link, frozen_array
 
 C1 = 8.485460926659039  # c* of Table 1 (= c1*)
 

@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from protocols.faults import FaultConfig, FaultConfigError, FaultModel, total
+from protocols.wire.faults import FaultConfig, FaultConfigError, FaultModel, total
 
 N = 20_000
 PERIOD_S = 0.02

@@ -11,7 +11,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from protocols import Link, Origin
-from protocols.frames import (
+from protocols.document.frames import (
     geodetic_to_link,
     heading_deg_from_theta,
     link_to_geodetic,

@@ -22,9 +22,9 @@ from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from protocols import ProtocolRejected, parse_link
-from protocols.keys import private_key_from_seed
-from protocols.loader import _decode_json
-from protocols.signing import (
+from protocols.document.loader import _decode_json
+from protocols.wire.keys import private_key_from_seed
+from protocols.wire.signing import (
     CanonicalError,
     _seal,
     canonical_json,
@@ -232,7 +232,7 @@ def test_sign_document_signs_only_valid_documents(doc: dict[str, Any]) -> None:
     assert link.document == envelope["payload"]
 
 
-# A generator of valid documents: every choice inside the rules of protocols/schema.py.
+# A generator of valid documents: every choice inside the rules of protocols/document/schema.py.
 valid_names = st.from_regex(r"[A-Za-z0-9][A-Za-z0-9._-]{0,20}", fullmatch=True)
 unit = st.floats(0.0, 1.0)
 

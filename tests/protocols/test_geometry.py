@@ -9,8 +9,8 @@ import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
 from protocols import Faces, Link, Origin
-from protocols.frames import link_to_link
-from protocols.geometry import (
+from protocols.document.frames import link_to_link
+from protocols.document.geometry import (
     chebyshev_radius_m,
     in_junction,
     inside_A,
@@ -22,7 +22,7 @@ from protocols.geometry import (
     tube_halfspaces,
     tube_is_empty,
 )
-from protocols.link import frozen_array
+from protocols.document.link import frozen_array
 
 
 def _faces(A: list[list[float]], b: list[float]) -> Faces:

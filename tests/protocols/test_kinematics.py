@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
-from protocols.kinematics import (
+from protocols.control.kinematics import (
     G_MPS2,
     FixedWingLimits,
     from_fixed_wing,

@@ -6,18 +6,18 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from protocols.apf import acceleration_all_pairs
-from protocols.energy import hamiltonian_parts
-from protocols.lam import (
+from protocols.control.apf import acceleration_all_pairs
+from protocols.control.energy import hamiltonian_parts
+from protocols.control.lam import (
     GroupLaw,
     estimate_lambda,
     initial_groups,
     lambda_of_trajectories,
     simulate_groups,
 )
-from protocols.link import Link
-from protocols.potentials import wall_distances_m
-from protocols.safety import safety_constants
+from protocols.control.potentials import wall_distances_m
+from protocols.control.safety import safety_constants
+from protocols.document.link import Link
 
 
 def test_single_vehicle_closed_form(paper_link: Link) -> None:

@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from protocols.link import Faces, Link, frozen_array
-from protocols.potentials import (
+from protocols.control.potentials import (
     distance_of_sigma_norm,
     log_cosh,
     pair_weight,
@@ -21,6 +20,7 @@ from protocols.potentials import (
     sigma_norm_of_distance,
     wall_distances_m,
 )
+from protocols.document.link import Faces, Link, frozen_array
 
 RNG = np.random.default_rng(20240611)
 

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from protocols.link import Faces, Link, frozen_array
-from protocols.potentials import psi, sigma_norm_of_distance
-from protocols.safety import PAPER_C_STAR, safety_constants
-from protocols.sim import cross_section_box
+from protocols.control.potentials import psi, sigma_norm_of_distance
+from protocols.control.safety import PAPER_C_STAR, safety_constants
+from protocols.control.sim import cross_section_box
+from protocols.document.link import Faces, Link, frozen_array
 
 
 def test_closed_forms_for_table_1(paper_link: Link) -> None:

@@ -18,7 +18,7 @@ from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 from cryptography.hazmat.primitives.serialization import Encoding, PublicFormat
 
 from protocols import ProtocolRejected, link_to_document, parse_link
-from protocols.keys import (
+from protocols.wire.keys import (
     KeyFileError,
     TrustStore,
     load_private_key,
@@ -27,7 +27,7 @@ from protocols.keys import (
     public_key_pem,
     write_key_pair,
 )
-from protocols.signing import (
+from protocols.wire.signing import (
     SIGNED_SCHEMA,
     CanonicalError,
     Signer,

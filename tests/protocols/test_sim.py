@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
-from protocols.energy import hamiltonian
-from protocols.link import Link
-from protocols.potentials import wall_distances_m
-from protocols.sim import random_states, sample_in_set_A, simulate, step
+from protocols.control.energy import hamiltonian
+from protocols.control.potentials import wall_distances_m
+from protocols.control.sim import random_states, sample_in_set_A, simulate, step
+from protocols.document.link import Link
 
 
 @pytest.mark.parametrize("n", [5, 80, 500])  # dense, cKDTree and cell-list pair paths

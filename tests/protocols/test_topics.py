@@ -1,8 +1,9 @@
-"""protocols.topics: one spelling of every Zenoh key, and Zenoh's errors on one line."""
+"""protocols.wire.topics: one spelling of every Zenoh key, and Zenoh's errors on one line."""
 
 from __future__ import annotations
 
-from protocols import topics
+from protocols.wire import topics
+from protocols.wire.zenoh_config import zenoh_reason
 
 
 def test_keys_follow_design_md_section_4() -> None:
@@ -21,8 +22,8 @@ def test_zenoh_reason_drops_rust_locations_and_keeps_the_message() -> None:
         "/root/.cargo/git/checkouts/zenoh-9c599d5ef3e0480e/cc83980/zenoh/src/net/runtime/"
         "orchestrator.rs:447."
     )
-    assert topics.zenoh_reason(rust) == "Unable to connect to any of [Single(tcp/127.0.0.1:49031)]!"
+    assert zenoh_reason(rust) == "Unable to connect to any of [Single(tcp/127.0.0.1:49031)]!"
     quoted = 'Error { msg: "unknown key \\"modes\\"", line: 3, column: 4 }'
-    assert topics.zenoh_reason(quoted) == 'unknown key "modes" (line 3, column 4)'
+    assert zenoh_reason(quoted) == 'unknown key "modes" (line 3, column 4)'
     pest = " --> 2:1\n  |\n2 | x\n  | ^---\n  |\n  = expected identifier or string"
-    assert topics.zenoh_reason(pest) == "line 2, column 1: expected identifier or string"
+    assert zenoh_reason(pest) == "line 2, column 1: expected identifier or string"

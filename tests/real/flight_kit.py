@@ -38,10 +38,11 @@ from ardupilot_kit import (
 from neighbour_log import check_heard
 from sim_pacer import Pacer
 
-from protocols import load_link, topics
-from protocols.frames import geodetic_to_link
-from protocols.geometry import inside_tube
-from protocols.link import Link
+from protocols import load_link
+from protocols.document.frames import geodetic_to_link
+from protocols.document.geometry import inside_tube
+from protocols.document.link import Link
+from protocols.wire import topics
 
 ROOT = Path(__file__).resolve().parents[2]
 DATA = ROOT / "tests" / "data" / "real"

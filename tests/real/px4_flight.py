@@ -26,8 +26,8 @@ import px4_kit
 from pymavlink import mavutil
 
 from protocols import load_link
-from protocols.frames import geodetic_to_link
-from protocols.link import Link
+from protocols.document.frames import geodetic_to_link
+from protocols.document.link import Link
 
 ROOT = Path(__file__).resolve().parents[2]
 OFFBOARD = 0x60000

@@ -25,7 +25,12 @@ import ardupilot_kit
 from ardupilot_kit import ArduPilot, Gcs, wait_for
 
 from onboard.runner import RunnerConfig, start
-from protocols.mavlink_signing import MavlinkSigner, Verdict, timestamp_of_unix, write_mavlink_key
+from protocols.wire.mavlink_signing import (
+    MavlinkSigner,
+    Verdict,
+    timestamp_of_unix,
+    write_mavlink_key,
+)
 
 pytestmark = [pytest.mark.real_autopilot, pytest.mark.timeout(240)]
 FBWA, MANUAL = 5, 0

@@ -33,7 +33,7 @@ FLY_S = 40.0
 # speed error 0.57 m/s, 11.7 s wall at load 7; on the scaled wall clock it wandered +-10-45
 # deg), but at load 15 the SIH airplane at 10x lost attitude ("Attitude failure (roll)")
 # before the entrance. That was read as starvation; SIH runs in lockstep with PX4's
-# controllers, and it matches the hand-over race that onboard.adapters now avoids (a NaN
+# controllers, and it matches the hand-over race that onboard.autopilot.adapters now avoids (a NaN
 # latched in PX4's roll setpoint, docs/real-autopilots.md): not re-checked at 10x
 SPEED_FACTOR = float(os.environ.get("SKYLANE_PX4_FW_SPEED", "5"))
 

@@ -14,11 +14,11 @@ import pytest
 from numpy.testing import assert_allclose
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from sitl.autopilot import AutopilotConfig
-from sitl.flavours import FLAVOURS, Msg, Result, px4_mode
+from sitl.firmware.autopilot import AutopilotConfig
+from sitl.firmware.flavours import FLAVOURS, Msg, Result, px4_mode
+from sitl.firmware.params import encode_bytewise
+from sitl.firmware.px4_response import fw_flown_airspeed
 from sitl.mavlink_io import MSG_CLASSES, PACKERS, Geodesy, VehicleLink, frame_bytes
-from sitl.params import encode_bytewise
-from sitl.px4_response import fw_flown_airspeed
 from sitl.sensors import SensorConfig
 from sitl.server import Sitl, SitlConfig, VehicleSpec
 
@@ -465,7 +465,7 @@ def test_px4_fixed_wing_follows_carrots_at_trim_and_ignores_velocity_only() -> N
         g.advance(0.05)
     assert_allclose(course_deg(g.swarm.vel_enu_mps[0]), 90.0, atol=2.0)
     assert_allclose(float(g.swarm.pos_enu_m[0][1]), 300.0, atol=3.0)
-    # at the speed the real SIH airframe reaches for the trim (sitl/px4_response.py)
+    # at the speed the real SIH airframe reaches for the trim (sitl/firmware/px4_response.py)
     flown = fw_flown_airspeed(ap.params["FW_AIRSPD_TRIM"])
     assert flown < ap.params["FW_AIRSPD_TRIM"]
     assert_allclose(float(g.swarm.airspeed_mps[0]), flown, atol=0.1)
@@ -484,7 +484,8 @@ def test_px4_fixed_wing_follows_carrots_at_trim_and_ignores_velocity_only() -> N
 
 
 def test_px4_fixed_wing_engages_offboard_on_an_attitude_stream_and_flies_level() -> None:
-    """The executor's switch into OFFBOARD (onboard.adapters): a wings-level attitude stream
+    """The executor's switch into OFFBOARD (onboard.autopilot.adapters): a wings-level attitude
+    stream
     is an offboard stream (offboardCheck), flown straight and level; the carrots after it."""
     g = Gcs(flying(PX4_FW, vel=(0.0, 15.0, 0.0)))
     ap = g.sitl.autopilots[0]

@@ -20,9 +20,9 @@ import itertools
 
 from pymavlink import mavutil
 
-from protocols.faults import FaultConfig
-from sitl.autopilot import AutopilotConfig
-from sitl.flavours import FLAVOURS
+from protocols.wire.faults import FaultConfig
+from sitl.firmware.autopilot import AutopilotConfig
+from sitl.firmware.flavours import FLAVOURS
 from sitl.mavlink_io import Geodesy
 from sitl.server import BackgroundSitl, SitlConfig, VehicleSpec
 from sitl.udp_io import free_udp_port_base

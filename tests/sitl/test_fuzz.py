@@ -19,8 +19,8 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from sitl.autopilot import AutopilotConfig
-from sitl.flavours import FLAVOURS, Cmd, Result
+from sitl.firmware.autopilot import AutopilotConfig
+from sitl.firmware.flavours import FLAVOURS, Cmd, Result
 from sitl.mavlink_io import Geodesy
 from sitl.server import BackgroundSitl, SitlConfig, VehicleSpec
 from sitl.udp_io import free_udp_port_base

@@ -37,8 +37,8 @@ from mavlink_fuzz_kit import (
 )
 from pymavlink import mavutil
 
-from sitl.autopilot import AutopilotConfig
-from sitl.flavours import FLAVOURS, Cmd, Msg, Result
+from sitl.firmware.autopilot import AutopilotConfig
+from sitl.firmware.flavours import FLAVOURS, Cmd, Msg, Result
 from sitl.mavlink_io import Geodesy
 from sitl.server import BackgroundSitl, Sitl, SitlConfig, VehicleSpec
 from sitl.udp_io import free_udp_port_base

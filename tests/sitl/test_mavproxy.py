@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from sitl.flavours import FLAVOURS
+from sitl.firmware.flavours import FLAVOURS
 from sitl.mavlink_io import Geodesy
 from sitl.server import BackgroundSitl, SitlConfig, VehicleSpec
 from sitl.udp_io import free_udp_port_base

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from protocols import vehicle_kinematics as vk
+from protocols.control import vehicle_kinematics as vk
 from sitl.models import G_MPS2, FixedWingParams, MulticopterParams
 from sitl.swarm import Swarm
 
@@ -40,7 +40,8 @@ def fit_circle(xy: np.ndarray) -> tuple[np.ndarray, float]:
     return centre, float(np.sqrt(centre @ centre - f))
 
 
-# ---------------------------------------------------------------- protocols.vehicle_kinematics
+# ----------------------------------------------------------------
+# protocols.control.vehicle_kinematics
 def test_derivative_is_the_papers_eq_1() -> None:
     state = np.array([[1.0, 2.0, 3.0, 20.0, 0.3, -1.0], [0.0, 0.0, 0.0, 10.0, -2.0, 2.0]])
     d = vk.derivative(state, [0.5, -1.0], [0.1, 0.2], [0.3, 0.0])

@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from sitl.autopilot import AutopilotConfig
-from sitl.flavours import FLAVOURS
+from sitl.firmware.autopilot import AutopilotConfig
+from sitl.firmware.flavours import FLAVOURS
 from sitl.mavlink_io import Geodesy
 from sitl.server import Sitl, SitlConfig, VehicleSpec
 

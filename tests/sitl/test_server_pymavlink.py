@@ -20,8 +20,8 @@ from numpy.testing import assert_allclose
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
 
-from sitl.autopilot import AutopilotConfig
-from sitl.flavours import FLAVOURS, Result
+from sitl.firmware.autopilot import AutopilotConfig
+from sitl.firmware.flavours import FLAVOURS, Result
 from sitl.mavlink_io import Geodesy
 from sitl.server import BackgroundSitl, SitlConfig, VehicleSpec
 from sitl.udp_io import free_udp_port_base

@@ -22,7 +22,7 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from protocols.mavlink_signing import (
+from protocols.wire.mavlink_signing import (
     IFLAG_SIGNED,
     WINDOW_TICKS,
     MavlinkSigner,
@@ -30,8 +30,8 @@ from protocols.mavlink_signing import (
     load_mavlink_key,
     timestamp_of_unix,
 )
-from sitl.autopilot import AutopilotConfig
-from sitl.flavours import FLAVOURS
+from sitl.firmware.autopilot import AutopilotConfig
+from sitl.firmware.flavours import FLAVOURS
 from sitl.link_signing import SETUP_TIMESTAMP_LEAD, SITL_LINK_ID
 from sitl.mavlink_io import Geodesy
 from sitl.server import Sitl, SitlConfig, VehicleSpec
@@ -226,7 +226,7 @@ def test_a_new_stream_must_be_within_one_minute(behind_s: float, accepted: bool)
 
 def test_a_forged_frame_does_not_block_a_new_stream() -> None:
     # pymavlink 2.4.50 records a new stream's timestamp before checking the signature; the
-    # C library (ArduPilot) and protocols.mavlink_signing check the signature first
+    # C library (ArduPilot) and protocols.wire.mavlink_signing check the signature first
     bench = Bench(KEY)
     far = timestamp_of_unix(START_UNIX_S + 1e6)
     assert bench.send(Client(OTHER_KEY, ts=far).arm()) == []  # same stream (link 0, 255/190)

@@ -1,0 +1,1 @@
+"""One module per ``skylane`` subcommand, and the options several of them share."""

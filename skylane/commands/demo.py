@@ -1,0 +1,162 @@
+"""``skylane demo``: the paper's experiment through the real ground, SITL and executors."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import click
+
+from skylane.cli import UserError
+from skylane.commands.options import fault_config, fault_options
+
+
+@click.command(context_settings={"help_option_names": ["-h", "--help"]})
+@click.option("--minutes", default=10.0, show_default=True, type=click.FloatRange(0.5, 600),
+              help="Simulated minutes.")  # fmt: skip
+@click.option("--speedup", default=None, type=click.FloatRange(0.1, 100),
+              help="Simulated seconds per wall second (default 3 with the transports; "
+              "ignored with --fast, which runs as fast as it can).")  # fmt: skip
+@click.option("--out", "out", default="demo-out", show_default=True,
+              type=click.Path(file_okay=False, path_type=Path),
+              help="Directory for report.json, report.md and the plots.")  # fmt: skip
+@click.option("--vehicles-per-period", "per_period", default=2, show_default=True,
+              type=click.IntRange(1, 12), help="M: vehicles entering per period.")  # fmt: skip
+@click.option("--period-s", default=20.0, show_default=True, type=click.FloatRange(5, 600),
+              help="T: the entry period, seconds.")  # fmt: skip
+@click.option("--fast", is_flag=True, help="Lockstep in one process, no sockets (same SITL, "
+              "executor step functions and ground logic), for long runs.")  # fmt: skip
+@click.option("--seed", default=0, show_default=True, type=int, help="Scenario seed.")
+@click.option("--link", "link_path", type=click.Path(dir_okay=False, path_type=Path),
+              default=None, help="Link document (default examples/paper-link.json).")  # fmt: skip
+@click.option("--hosts", default=2, show_default=True, type=click.IntRange(1, 16),
+              help="Executor-host processes (each runs several executors).")  # fmt: skip
+@click.option("--rogue-at-s", type=float, default=None,
+              help="Also fly a never-admitted rogue across the link from this time.")  # fmt: skip
+@click.option("--swap-at-s", type=float, default=None,
+              help="Swap the protocol to v_hat = [15, 0, 0] at this simulated time.")  # fmt: skip
+@fault_options("Seed of the fault injection (default --seed).")
+def demo(
+    minutes: float,
+    speedup: float | None,
+    out: Path,
+    per_period: int,
+    period_s: float,
+    fast: bool,
+    seed: int,
+    link_path: Path | None,
+    hosts: int,
+    rogue_at_s: float | None,
+    swap_at_s: float | None,
+    loss: float = 0.0,
+    delay_ms: float = 0.0,
+    jitter_ms: float = 0.0,
+    duplicate: float = 0.0,
+    reorder: float = 0.0,
+    fault_seed: int | None = None,
+) -> None:
+    """Fly the paper's experiment: groups of M fixed-wings admitted every T seconds into the
+    link, through a ground station, a SITL and one executor per vehicle over Zenoh and
+    MAVLink; then write the report and plots into OUT.
+
+    Fault injection (--loss, --delay-ms, --jitter-ms, --duplicate, --reorder): a seeded model
+    of a bad radio link on the MAVLink path (both directions of every vehicle's UDP socket
+    in the SITL) and on the vehicle states each executor receives over Zenoh; delays are in
+    simulated time. E.g. ``skylane demo --loss 0.2 --jitter-ms 50``."""
+    from protocols import load_link
+    from skylane.demo.orchestrator import DEFAULT_LINK, DemoOptions, run
+
+    faults = fault_config(loss, delay_ms, jitter_ms, duplicate, reorder, fault_seed, seed)
+    if faults is not None and fast:
+        raise UserError(
+            "--loss, --delay-ms, --jitter-ms, --duplicate and --reorder act on the transports "
+            "(UDP and Zenoh); --fast has none"
+        )
+    link_path = link_path or DEFAULT_LINK
+    load_link(link_path)  # a bad file is one clear error before anything starts
+    opts = DemoOptions(
+        minutes=minutes,
+        speedup=speedup if speedup is not None else 3.0,
+        out=out,
+        per_period=per_period,
+        period_s=period_s,
+        fast=fast,
+        seed=seed,
+        hosts=hosts,
+        link_path=link_path,
+        rogue_at_s=rogue_at_s,
+        swap_at_s=swap_at_s,
+        faults=faults,
+    )
+    try:
+        report = _run_with_progress(opts, run)
+    except RuntimeError as exc:
+        raise UserError(f"demo failed: {exc}") from None
+    ok = not report["violations"]
+
+    def num(key: str, fmt: str = ".2f") -> str:
+        value = report.get(key)
+        return "-" if value is None else format(value, fmt)
+
+    click.echo(
+        f"{report['mode']}: {report['simulated_s']:.0f} s simulated in {report['wall_s']:.0f} s; "
+        f"entered {report['entered']}, exited {report['exited']} "
+        f"({report['rate_per_hour']:g}/h); min separation {num('min_separation_m')} m, "
+        f"speed [{num('min_speed_mps')}, {num('max_speed_mps')}] m/s, "
+        f"max H {num('max_hamiltonian', '.3g')} (c* {report['c_star']:.4g}); "
+        f"{len(report['violations'])} violations, {len(report['alerts'])} alerts"
+    )
+    if report.get("faults"):
+        click.echo(fault_line(report["faults"]))
+    click.echo(f"report: {out / 'report.md'}")
+    if not ok:
+        raise UserError(f"{len(report['violations'])} C1-C3 violations (see {out}/report.md)")
+
+
+def fault_line(f: dict[str, Any]) -> str:
+    """One line of what the fault injection did (see skylane.demo.report)."""
+    parts = [f"faults ({f['config']}):"]
+    for name, c in (("MAVLink from vehicles", f.get("mavlink_from_vehicles")),
+                    ("MAVLink to vehicles", f.get("mavlink_to_vehicles")),
+                    ("Zenoh states", f.get("zenoh_states"))):  # fmt: skip
+        if c:
+            parts.append(
+                f"{name} {c['admitted']} in, {c['dropped']} dropped "
+                f"({100 * c['loss_fraction']:.1f}%), {c['duplicated']} duplicated, "
+                f"{c['reordered']} reordered, delay mean {c['delay_mean_ms']:.1f} "
+                f"max {c['delay_max_ms']:.1f} ms;"
+            )
+    parts.append(f"{f.get('stale_states', 0)} stale states dropped, "
+                 f"{f.get('held_steps', 0)} steps holding setpoints, "
+                 f"{f.get('stream_requests', 0)} stream re-requests; "
+                 f"{f.get('failsafes', 0)} failsafes")  # fmt: skip
+    return " ".join(parts)
+
+
+def _run_with_progress(opts: Any, run: Any) -> dict[str, Any]:
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    columns = (
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        TextColumn("sim {task.completed:.0f}/{task.total:.0f} s"),
+        TextColumn("wall"),
+        TimeElapsedColumn(),
+        TextColumn("{task.fields[info]}"),
+    )
+    with Progress(*columns, transient=False) as bar:
+        task = bar.add_task(
+            "fast" if opts.fast else "transports", total=60.0 * opts.minutes, info="starting"
+        )
+
+        def show(p: Any) -> None:
+            bar.update(
+                task,
+                completed=min(p.sim_s, p.duration_s),
+                info=f"entered {p.entered} exited {p.exited} inside {p.inside}"
+                + (f" [red]violations {p.violations}" if p.violations else ""),
+            )
+
+        report = run(opts, show)
+        bar.update(task, completed=60.0 * opts.minutes, info="report written")
+    return dict(report)

@@ -1,0 +1,446 @@
+"""``skylane ground``: the ground station (broadcaster, admission, monitor) and its operator
+commands ``skylane ground swap LINK FILE`` and ``skylane ground route VEHICLE L1,L2``."""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import signal
+import threading
+import time
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import click
+
+from ground.network import load_network_file, load_routes
+from ground.station import GroundStation, estimate_lambda_s
+from ground.zenoh_io import (
+    EndpointError,
+    GroundNode,
+    ZenohConfigError,
+    file_endpoints,
+    load_config_file,
+    open_session,
+    send_route,
+    send_swap,
+)
+from protocols import Problem, ProtocolRejected, load_link
+from protocols.wire.keys import load_private_key
+from protocols.wire.signing import Signer
+from skylane.cli import UserError
+
+log = logging.getLogger("skylane.ground")
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+RELOAD_POLL_S = 1.0
+
+
+def _session(
+    listen: tuple[str, ...] = (), connect: tuple[str, ...] = (), config_file: Path | None = None
+) -> Any:
+    try:
+        return open_session(listen, connect, config_file)
+    except (EndpointError, ZenohConfigError) as exc:
+        raise UserError(str(exc)) from None
+
+
+def _zenoh_config_option(what: str) -> Any:
+    return click.option(
+        "--zenoh-config",
+        "zenoh_config",
+        type=click.Path(path_type=Path),
+        metavar="FILE",
+        help=f"Zenoh JSON5 config file (TLS, access control: docs/zenoh-security.md, "
+        f"`skylane ground zenoh-security`); {what} Multicast scouting stays off.",
+    )
+
+
+@click.group(
+    name="ground",
+    invoke_without_command=True,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+@click.option(
+    "--network",
+    "network_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    metavar="FILE",
+    help="Network file (skylane.network/1) or a single link file (skylane.link/1) to "
+    "broadcast. Edit it while running and the ground publishes new versions of the links "
+    "that changed (it checks the file's mtime every second, or on SIGHUP).",
+)
+@click.option(
+    "--zenoh-listen",
+    multiple=True,
+    metavar="ENDPOINT",
+    help=f"Zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable). Default "
+    f"{DEFAULT_ENDPOINT} when neither --zenoh-listen nor --zenoh-connect is given.",
+)
+@click.option(
+    "--zenoh-connect",
+    multiple=True,
+    metavar="ENDPOINT",
+    help="Zenoh endpoint (a router or peer) to connect to, e.g. tcp/10.0.0.2:7447 "
+    "(repeatable). Multicast scouting is off: peers are found only through these.",
+)
+@click.option(
+    "--routes",
+    "routes_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    metavar="FILE",
+    help='JSON object {"vehicle": ["L1", "L2"], ...}: routes published on '
+    "skylane/<net>/route/<vehicle> (more with `skylane ground route`).",
+)
+@click.option(
+    "--key",
+    "key_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    metavar="KEYFILE",
+    help="Ed25519 private key (skylane keys new): sign every protocol published "
+    "(skylane.signed/1, docs/signing.md). Vehicles run with --trust DIR holding its .pub.",
+)
+@_zenoh_config_option(
+    "its mode and endpoints apply unless --zenoh-listen / --zenoh-connect replace them "
+    f"(no default {DEFAULT_ENDPOINT} with a file)."
+)
+@click.option("--no-view", is_flag=True, help="No live terminal view; log lines only.")
+@click.option(
+    "--lambda-trials",
+    default=16,
+    show_default=True,
+    type=click.IntRange(1, 1000),
+    help="Simulated trials per link for Prop. 1's lambda, estimated once at start.",
+)
+@click.option(
+    "--tick-s",
+    default=0.1,
+    show_default=True,
+    type=click.FloatRange(0.01, 1.0),
+    help="Monitor period, seconds (alerts come within about one period).",
+)
+@click.pass_context
+def ground(
+    ctx: click.Context,
+    network_path: Path | None,
+    zenoh_listen: tuple[str, ...],
+    zenoh_connect: tuple[str, ...],
+    routes_path: Path | None,
+    key_path: Path | None,
+    zenoh_config: Path | None,
+    no_view: bool,
+    lambda_trials: int,
+    tick_s: float,
+) -> None:
+    """Run the ground station: broadcast the network's protocols and routes, admit vehicles
+    into links (M per T, Prop. 3), and monitor every vehicle's state, publishing alerts.
+
+    Stop it with Ctrl-C (SIGINT) or SIGTERM.
+    """
+    if ctx.invoked_subcommand is not None:
+        return
+    if network_path is None:
+        raise UserError("ground: --network FILE is required (see skylane ground --help)")
+    network = load_network_file(network_path)
+    routes = load_routes(routes_path, network) if routes_path is not None else {}
+    signer = Signer(load_private_key(key_path)) if key_path is not None else None
+    if zenoh_config is None:
+        listen = zenoh_listen or (() if zenoh_connect else (DEFAULT_ENDPOINT,))
+        connect = zenoh_connect
+        session = _session(listen, connect)
+    else:
+        try:  # only to show the endpoints the file gives
+            f_listen, f_connect = file_endpoints(load_config_file(zenoh_config))
+        except ZenohConfigError as exc:
+            raise UserError(str(exc)) from None
+        listen, connect = zenoh_listen or tuple(f_listen), zenoh_connect or tuple(f_connect)
+        session = _session(zenoh_listen, zenoh_connect, zenoh_config)
+    try:
+        _run(
+            network_path,
+            network,
+            routes,
+            session,
+            listen,
+            connect,
+            not no_view,
+            lambda_trials,
+            tick_s,
+            signer,
+        )
+    finally:
+        session.close()
+
+
+def _run(
+    network_path: Path,
+    network: Any,
+    routes: dict[str, tuple[str, ...]],
+    session: Any,
+    listen: tuple[str, ...],
+    connect: tuple[str, ...],
+    view: bool,
+    lambda_trials: int,
+    tick_s: float,
+    signer: Signer | None = None,
+) -> None:
+    stop = threading.Event()
+    reload_now = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    if hasattr(signal, "SIGHUP"):
+        signal.signal(signal.SIGHUP, lambda *_: reload_now.set())
+    click.echo(f"skylane ground: estimating lambda for {len(network.links)} link(s)...", err=True)
+    station = GroundStation(
+        network,
+        clock=time.time,
+        routes=routes,
+        lambda_for=partial(estimate_lambda_s, trials=lambda_trials),
+        signer=signer,
+    )
+    if signer is not None:
+        click.echo(f"skylane ground: signing protocols with key {signer.key_id}", err=True)
+    endpoints = " ".join([f"listen {e}" for e in listen] + [f"connect {e}" for e in connect])
+    mtime = _mtime(network_path)
+    last_poll = time.monotonic()
+    with GroundNode(station, session) as node:
+        click.echo(
+            f"skylane ground: serving {network.name} ({', '.join(network.links)}) on {endpoints}",
+            err=True,
+        )
+        live: Any = contextlib.nullcontext()
+        if view:
+            from rich.live import Live
+
+            # alerts show in the view; log lines would tear it
+            logging.getLogger("ground").setLevel(logging.ERROR)
+            from ground.view import render
+
+            live = Live(
+                render(station.snapshot(), network.name, endpoints),
+                refresh_per_second=4,
+                screen=False,
+            )
+        with live:
+            while not stop.wait(tick_s):
+                node.step()
+                if reload_now.is_set() or time.monotonic() - last_poll >= RELOAD_POLL_S:
+                    last_poll = time.monotonic()
+                    now_mtime = _mtime(network_path)
+                    if reload_now.is_set() or now_mtime != mtime:
+                        reload_now.clear()
+                        mtime = now_mtime
+                        _reload(network_path, station, node)
+                if view:
+                    live.update(
+                        render(
+                            station.snapshot(), network.name, endpoints, station.upcoming_entries()
+                        )
+                    )
+    click.echo("skylane ground: stopped", err=True)
+
+
+def _mtime(path: Path) -> float:
+    try:
+        return path.stat().st_mtime
+    except OSError:
+        return -1.0
+
+
+def _reload(path: Path, station: GroundStation, node: GroundNode) -> None:
+    try:
+        network = load_network_file(path)
+        pubs = station.reload(network)
+    except ProtocolRejected as exc:
+        for line in exc.lines():
+            log.error("reload refused, keeping the current protocols: %s", line)
+        return
+    node.publish(pubs)
+    log.warning("reloaded %s: %d link(s) changed", path, len(pubs))
+
+
+def _refused(reply: dict[str, Any], source: str) -> ProtocolRejected:
+    """The ground's refusal as the typed error the command line prints one line per reason."""
+    problems = [Problem("", str(p)) for p in reply.get("problems", [])] or [
+        Problem("", "refused by the ground station")
+    ]
+    return ProtocolRejected(problems, source)
+
+
+@ground.command("swap")
+@click.argument("link_id", metavar="LINK")
+@click.argument("file", type=click.Path(dir_okay=False, path_type=Path), metavar="FILE")
+@click.option(
+    "--zenoh-connect",
+    multiple=True,
+    metavar="ENDPOINT",
+    help=f"Where the running ground listens (repeatable). Default {DEFAULT_ENDPOINT}.",
+)
+@_zenoh_config_option("e.g. an operator's TLS client config.")
+@click.option("--timeout-s", default=5.0, show_default=True, help="How long to wait for it.")
+def swap(
+    link_id: str,
+    file: Path,
+    zenoh_connect: tuple[str, ...],
+    zenoh_config: Path | None,
+    timeout_s: float,
+) -> None:
+    """Replace LINK's protocol with the link document in FILE, on the running ground.
+
+    The ground publishes it with a version above the current one (raised if FILE's is not
+    higher). An invalid FILE is refused, with every reason, and exit status 2.
+    """
+    link = load_link(file)
+    if link.link_id != link_id:
+        raise UserError(f"{file}: link: is {link.link_id!r}, not {link_id!r}")
+    default = () if zenoh_config is not None else (DEFAULT_ENDPOINT,)
+    session = _session(connect=zenoh_connect or default, config_file=zenoh_config)
+    try:
+        reply = send_swap(session, link.network, link_id, file.read_bytes(), timeout_s)
+    finally:
+        session.close()
+    if reply is None:
+        raise UserError(
+            f"no ground station of {link.network!r} answered within {timeout_s:g} s "
+            f"(is `skylane ground` running and reachable?)"
+        )
+    if not reply.get("ok"):
+        raise _refused(reply, str(file))
+    click.echo(f"{link_id}: version {reply.get('version')} published")
+
+
+@ground.command("route")
+@click.argument("vehicle")
+@click.argument("links", metavar="L1,L2,...")
+@click.option("--net", "net", required=True, help="Network name (the <net> of the keys).")
+@click.option(
+    "--zenoh-connect",
+    multiple=True,
+    metavar="ENDPOINT",
+    help=f"Where the running ground listens (repeatable). Default {DEFAULT_ENDPOINT}.",
+)
+@_zenoh_config_option("e.g. an operator's TLS client config.")
+@click.option("--timeout-s", default=5.0, show_default=True, help="How long to wait for it.")
+def route(
+    vehicle: str,
+    links: str,
+    net: str,
+    zenoh_connect: tuple[str, ...],
+    zenoh_config: Path | None,
+    timeout_s: float,
+) -> None:
+    """Assign VEHICLE the route L1,L2,... on the running ground, which publishes it on
+    skylane/<net>/route/VEHICLE. Each link must be in the `next` of the one before."""
+    ids = [x.strip() for x in links.split(",") if x.strip()]
+    default = () if zenoh_config is not None else (DEFAULT_ENDPOINT,)
+    session = _session(connect=zenoh_connect or default, config_file=zenoh_config)
+    try:
+        reply = send_route(session, net, vehicle, ids, timeout_s)
+    finally:
+        session.close()
+    if reply is None:
+        raise UserError(f"no ground station of {net!r} answered within {timeout_s:g} s")
+    if not reply.get("ok"):
+        raise _refused(reply, f"route {vehicle}")
+    click.echo(f"{vehicle}: route {','.join(ids)} published")
+
+
+def _endpoint_host(endpoint: str) -> str:
+    """``tls/HOST:PORT`` -> HOST (``[::1]`` -> ``::1``)."""
+    address = endpoint.split("/", 1)[-1].split("?", 1)[0].split("#", 1)[0]
+    host = address.rsplit(":", 1)[0] if ":" in address else address
+    return host.strip("[]")
+
+
+@ground.command("zenoh-security")
+@click.option(
+    "--out",
+    "out_dir",
+    required=True,
+    type=click.Path(file_okay=False, path_type=Path),
+    metavar="DIR",
+    help="Where to write the CA, the certificates and the configs.",
+)
+@click.option("--net", "net", required=True, help="Network name (the <net> of the keys).")
+@click.option(
+    "--listen",
+    "listen",
+    multiple=True,
+    default=("tls/0.0.0.0:7447",),
+    show_default=True,
+    metavar="ENDPOINT",
+    help="Where the ground listens (tls/...).",
+)
+@click.option(
+    "--connect",
+    "connect",
+    multiple=True,
+    required=True,
+    metavar="ENDPOINT",
+    help="Where vehicles reach the ground, e.g. tls/10.0.0.1:7447; its host goes "
+    "into the ground certificate's names.",
+)
+@click.option(
+    "--host",
+    "hosts",
+    multiple=True,
+    metavar="NAME|IP",
+    help="More DNS names or addresses for the ground certificate (repeatable).",
+)
+@click.option(
+    "--vehicle",
+    "vehicles",
+    multiple=True,
+    metavar="NAME",
+    help="A vehicle to make a certificate and config for (repeatable).",
+)
+@click.option(
+    "--operator",
+    "operators",
+    multiple=True,
+    metavar="NAME",
+    help="An operator (skylane ground swap/route) the ACL trusts like the ground (repeatable).",
+)
+@click.option(
+    "--days",
+    default=365.0,
+    show_default=True,
+    type=click.FloatRange(min=0.01),
+    help="Certificate validity, days.",
+)
+def zenoh_security(
+    out_dir: Path,
+    net: str,
+    listen: tuple[str, ...],
+    connect: tuple[str, ...],
+    hosts: tuple[str, ...],
+    vehicles: tuple[str, ...],
+    operators: tuple[str, ...],
+    days: float,
+) -> None:
+    """Write a CA, certificates and Zenoh configs for mutual TLS with an access-control list
+    under which only the ground (and --operator names) may publish protocols and routes.
+
+    Run `skylane ground --zenoh-config DIR/ground.json5 ...` and `skylane onboard
+    --zenoh-config DIR/<vehicle>.json5 ...`; docs/zenoh-security.md explains what the ACL
+    allows and its limits. Keep DIR/ca.key offline.
+    """
+    from skylane.zenoh_security import write_security_set
+
+    for ep in (*listen, *connect):
+        if not ep.startswith("tls/"):
+            raise UserError(f"{ep}: the secure configs use tls/HOST:PORT endpoints")
+    if (out_dir / "ca.pem").exists():
+        raise UserError(
+            f"{out_dir / 'ca.pem'} exists: choose an empty --out (a new CA would "
+            "invalidate every certificate signed by the old one)"
+        )
+    names = list(dict.fromkeys([*(_endpoint_host(e) for e in connect), *hosts]))
+    try:
+        made = write_security_set(out_dir, net, listen, connect, vehicles, names, operators, days)
+    except (ValueError, OSError) as exc:
+        raise UserError(str(exc)) from None
+    click.echo(f"CA: {made.ca} (its key {made.ca_key}: keep it offline)")
+    click.echo(f"ground: {made.ground_config} (certificate for {', '.join(names)})")
+    for name, (_files, path) in made.vehicles.items():
+        click.echo(f"{name}: {path}")

@@ -1,0 +1,2 @@
+"""``skylane demo``: the paper's experiment flown by the real parts (plan, world, clock, executor
+hosts, processes, rogue, fast mode, report)."""

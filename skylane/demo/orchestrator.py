@@ -1,0 +1,245 @@
+"""``skylane demo``: the paper's experiment (Section 4) flown by the real parts.
+
+Transports mode (the default) runs, as separate OS processes on this machine:
+
+* ``ground``: :class:`ground.station.GroundStation` behind :class:`ground.zenoh_io.GroundNode`
+  (broadcaster, admission, monitor) listening on ``tcp/127.0.0.1:<free port>``;
+* ``world``: the SITL (:class:`sitl.server.Sitl`, ArduPlane emulation, kinematic fixed-wings,
+  ADS-B) served over UDP on 127.0.0.1 with the scenario's appear/park events
+  (:mod:`skylane.demo.world`), which also records the ground truth and owns the shared
+  simulated clock (:mod:`skylane.demo.clock`);
+* ``host0..hostH-1``: the executors, one :class:`onboard.runner.Runner` per vehicle, each with
+  its own MAVLink socket, Zenoh session and state machine, several per process
+  (:mod:`skylane.demo.hosts`);
+* ``rogue`` (optional): a plain pymavlink script flying one vehicle across the link.
+
+This process plans the run (:mod:`skylane.demo.plan`), starts them, shows progress, swaps
+the protocol through the ground's operator channel if asked, and writes the report
+(:mod:`skylane.demo.report`). ``--fast`` runs the same pieces in one process in lockstep
+(:mod:`skylane.demo.fast`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from protocols.wire.faults import FaultConfig
+from skylane.demo.plan import Plan, make_plan
+
+ROOT = Path(__file__).resolve().parents[2]
+DEFAULT_LINK = ROOT / "examples" / "paper-link.json"
+
+
+@dataclass(frozen=True)
+class DemoOptions:
+    minutes: float = 10.0
+    speedup: float = 3.0
+    out: Path = Path("demo-out")
+    per_period: int = 2
+    period_s: float = 20.0
+    fast: bool = False
+    seed: int = 0
+    hosts: int = 2
+    link_path: Path = DEFAULT_LINK
+    rogue_at_s: float | None = None
+    swap_at_s: float | None = None
+    swap_v_hat_mps: tuple[float, float, float] = (15.0, 0.0, 0.0)
+    plots: bool = True
+    faults: FaultConfig | None = None  # --loss, --jitter-ms, ...: see skylane.commands.options
+
+
+@dataclass
+class Progress:
+    """What the progress display shows (updated about 4 times per wall second)."""
+
+    sim_s: float
+    duration_s: float
+    wall_s: float
+    entered: int
+    exited: int
+    inside: int
+    violations: int
+    phase: str = "running"
+
+
+ProgressFn = Callable[[Progress], None]
+
+
+def build_plan(opts: DemoOptions, mode: str) -> Plan:
+    from sitl.udp_io import free_udp_port_base
+    from skylane.demo.rogue_io import free_tcp_port
+
+    doc = json.loads(Path(opts.link_path).read_text())
+    plan = make_plan(
+        doc,
+        mode=mode,
+        duration_s=60.0 * opts.minutes,
+        speedup=opts.speedup,
+        per_period=opts.per_period,
+        period_s=opts.period_s,
+        seed=opts.seed,
+        epoch_unix_s=float(round(time.time())),
+        hosts=opts.hosts,
+        rogue_at_s=opts.rogue_at_s,
+        swap_at_s=opts.swap_at_s,
+        swap_v_hat_mps=opts.swap_v_hat_mps,
+        faults=opts.faults,
+    )
+    if mode == "fast":
+        return plan
+    from dataclasses import replace
+
+    return replace(
+        plan, mavlink_base_port=free_udp_port_base(plan.n_sitl), zenoh_port=free_tcp_port()
+    )
+
+
+def run(opts: DemoOptions, progress: ProgressFn | None = None) -> dict[str, Any]:
+    """Run the demo and write the report into ``opts.out``; returns report.json's content."""
+    from skylane.demo.report import write_report
+
+    out = Path(opts.out)
+    out.mkdir(parents=True, exist_ok=True)
+    wall0 = time.monotonic()
+    if opts.fast:
+        from skylane.demo.fast import run_fast
+
+        plan = build_plan(opts, "fast")
+        results = run_fast(plan, out, progress)
+    else:
+        plan = build_plan(opts, "transports")
+        results = run_transports(plan, out / "run", progress)
+    results["wall_s"] = time.monotonic() - wall0
+    return write_report(plan, results, out, plots=opts.plots)
+
+
+# ------------------------------------------------------------------------------ transports
+class _Children:
+    """The child processes; every one is ended (SIGTERM, then SIGKILL) on the way out."""
+
+    def __init__(self, run_dir: Path) -> None:
+        self.run_dir = run_dir
+        self.procs: dict[str, subprocess.Popen[bytes]] = {}
+        self._logs: list[Any] = []
+
+    def start(self, name: str, *args: str) -> None:
+        log = (self.run_dir / f"{name}.log").open("wb")
+        self._logs.append(log)
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        self.procs[name] = subprocess.Popen(
+            [sys.executable, "-m", "skylane.demo.processes", *args],
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            cwd=ROOT,
+            env=env,
+        )
+
+    def check(self) -> None:
+        for name, p in self.procs.items():
+            code = p.poll()
+            if code not in (None, 0):
+                tail = (self.run_dir / f"{name}.log").read_text(errors="replace")[-2000:]
+                raise RuntimeError(f"demo process {name} exited with {code}:\n{tail}")
+
+    def stop(self, names: list[str] | None = None, timeout_s: float = 20.0) -> None:
+        targets = [n for n in (names or list(self.procs)) if n in self.procs]
+        for n in targets:
+            if self.procs[n].poll() is None:
+                self.procs[n].send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + timeout_s
+        for n in targets:
+            p = self.procs[n]
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                p.wait(timeout=max(0.1, deadline - time.monotonic()))
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+
+    def close(self) -> None:
+        self.stop()
+        for log in self._logs:
+            log.close()
+
+
+def run_transports(plan: Plan, run_dir: Path, progress: ProgressFn | None) -> dict[str, Any]:
+    from skylane.demo.clock import SharedClock, create
+
+    run_dir.mkdir(parents=True, exist_ok=True)
+    for stale in [*run_dir.glob("*"), *run_dir.glob("appear/*")]:
+        if stale.is_file():
+            stale.unlink()
+    (run_dir / "appear").mkdir(exist_ok=True)
+    plan.write(run_dir / "plan.json")
+    (run_dir / "link.json").write_text(json.dumps(plan.link_doc))
+    create(run_dir / "clock.bin")
+    clock = SharedClock(run_dir / "clock.bin", plan.epoch_unix_s, plan.speedup)
+    kids = _Children(run_dir)
+    wall0 = time.monotonic()
+    swapped: dict[str, Any] | None = None
+    try:
+        names = ["ground"] + [f"host{h}" for h in range(plan.hosts)]
+        kids.start("ground", "ground", str(run_dir))
+        for h in range(plan.hosts):
+            kids.start(f"host{h}", "host", str(run_dir), str(h))
+        if plan.rogue is not None:
+            names.append("rogue")
+            kids.start("rogue", "rogue", str(run_dir))
+        kids.start("world", "world", str(run_dir), *names)
+        deadline = time.monotonic() + 120.0
+        while not (run_dir / "ready.world").exists() or not all(
+            (run_dir / f"ready.{n}").exists() for n in names
+        ):
+            kids.check()
+            if time.monotonic() > deadline:
+                missing = [n for n in ["world", *names] if not (run_dir / f"ready.{n}").exists()]
+                raise RuntimeError(f"demo processes {missing} not ready within 120 s")
+            time.sleep(0.05)
+        t_ready = time.monotonic()
+        while kids.procs["world"].poll() is None:
+            kids.check()
+            sim = clock.sim_s()
+            if plan.swap is not None and swapped is None and sim >= plan.swap.at_s:
+                swapped = _swap(plan)
+            if progress is not None:
+                st = clock.status()
+                progress(
+                    Progress(sim, plan.duration_s, time.monotonic() - wall0, int(st[0]),
+                             int(st[1]), int(st[2]), int(st[4]))
+                )  # fmt: skip
+            time.sleep(0.25)
+        kids.check()
+        startup_s = t_ready - wall0
+        kids.stop([n for n in kids.procs if n != "world"])
+        kids.check()
+    finally:
+        kids.close()
+        clock.close()
+    results: dict[str, Any] = {"startup_wall_s": startup_s, "swap_reply": swapped}
+    for name in ["world", "ground"] + [f"host{h}" for h in range(plan.hosts)]:
+        path = run_dir / f"{name}.json"
+        results[name] = json.loads(path.read_text()) if path.exists() else None
+    return results
+
+
+def _swap(plan: Plan) -> dict[str, Any]:
+    """The operator's swap (what ``skylane ground swap`` sends) to v_hat of the plan."""
+    from ground.zenoh_io import open_session, send_swap
+
+    doc = plan.swapped_doc()
+    assert doc is not None
+    session = open_session(connect=[plan.zenoh_endpoint])
+    try:
+        reply = send_swap(session, plan.network, plan.link_id, json.dumps(doc).encode(), 10.0)
+    finally:
+        session.close()
+    return reply or {"ok": False, "problems": ["no answer from the ground"]}
