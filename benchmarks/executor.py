@@ -26,8 +26,11 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from onboard.executor import ExecutorConfig, initial_state, step
-from onboard.runner import Runner, RunnerConfig, start
+from onboard.config import RunnerConfig
+from onboard.executor import step
+from onboard.runner import Runner
+from onboard.startup import start
+from onboard.state import ExecutorConfig, initial_state
 from onboard.types import AutopilotKind, AutopilotStatus, Inputs, OwnTelemetry, ProtocolOffer
 from protocols import load_link
 from protocols.document.frames import link_to_geodetic

@@ -22,15 +22,15 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from ground.monitor import Monitor  # noqa: E402
-from protocols import wire  # noqa: E402
 from protocols.document.frames import link_to_geodetic, link_to_ned_vectors  # noqa: E402
+from protocols.wire.state import VehicleState, decode  # noqa: E402
 from skylane.capacity.fastnet import NetworkSim  # noqa: E402
 from skylane.capacity.gridnet import grid_network  # noqa: E402
 
 TICK_PERIOD_S = 0.1
 
 
-def states(sim: NetworkSim, t_unix_s: float) -> list[wire.VehicleState]:
+def states(sim: NetworkSim, t_unix_s: float) -> list[VehicleState]:
     out = []
     for lk in sim.links:
         q, p, ids = sim.states_in_link(lk.link_id)
@@ -40,7 +40,7 @@ def states(sim: NetworkSim, t_unix_s: float) -> list[wire.VehicleState]:
         vel = link_to_ned_vectors(p, lk)
         for k, vid in enumerate(ids.tolist()):
             out.append(
-                wire.VehicleState(
+                VehicleState(
                     vehicle=f"v{vid}",
                     network=sim.network.name,
                     link=lk.link_id,
@@ -76,12 +76,12 @@ def main() -> None:
             mon = Monitor(net.links)
             c0 = time.perf_counter()
             for m in msgs:
-                mon.ingest(wire.decode(m), now)
+                mon.ingest(decode(m), now)
             ingest_us = (time.perf_counter() - c0) / len(msgs) * 1e6
             mon.tick(now)  # the first tick starts every vehicle's motion track
             later = now + TICK_PERIOD_S
             for m in msgs:  # a fresh sample of every vehicle, as at 10 Hz
-                st = wire.decode(m)
+                st = decode(m)
                 mon.ingest(dataclasses.replace(st, seq=1, t_unix_s=later), later)
             c0 = time.perf_counter()
             mon.tick(later)

@@ -31,10 +31,13 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.sitl_lockstep import lockstep_rtf
-from sitl.firmware.flavours import FLAVOURS, Msg
+from protocols.wire.mavlink_ids import Msg
+from sitl.config import ADSB_OFF, OBSTACLES_OFF, SitlConfig, VehicleSpec
+from sitl.core import Sitl
+from sitl.firmware.flavours import FLAVOURS
 from sitl.mavlink_io import MSG_CLASSES, PACKERS, Geodesy, frame_bytes
 from sitl.sensors import ADSB_DEFAULT, OBSTACLE_DEFAULT
-from sitl.server import ADSB_OFF, OBSTACLES_OFF, BackgroundSitl, Sitl, SitlConfig, VehicleSpec
+from sitl.serve_io import BackgroundSitl
 from sitl.udp_io import free_udp_port_base
 
 HOME = Geodesy(40.4144, -86.9290, 180.0)
@@ -48,14 +51,14 @@ def config(n: int, sensing: bool, flavour: str = "arduplane") -> SitlConfig:
         pos = (80.0 * (i % side), 80.0 * (i // side), 100.0)
         specs.append(
             VehicleSpec(
-                FLAVOURS[flavour],
-                i + 1,
-                pos,
-                (0.0, 22.0, 0.0),
-                0.0,
-                False,
-                ADSB_DEFAULT if sensing else ADSB_OFF,
-                OBSTACLE_DEFAULT if sensing else OBSTACLES_OFF,
+                flavour=FLAVOURS[flavour],
+                sysid=i + 1,
+                pos_enu_m=pos,
+                vel_enu_mps=(0.0, 22.0, 0.0),
+                heading_deg=0.0,
+                on_ground=False,
+                adsb=ADSB_DEFAULT if sensing else ADSB_OFF,
+                obstacles=OBSTACLE_DEFAULT if sensing else OBSTACLES_OFF,
             )
         )
     return SitlConfig(HOME, tuple(specs), start_unix_s=1.7e9)

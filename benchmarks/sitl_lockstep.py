@@ -13,9 +13,15 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
+
+# run as a script, this folder comes first on sys.path and its sitl.py would shadow the
+# sitl package: the repository root goes first (as benchmarks/sitl.py does)
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from sitl import sensors
 from sitl.swarm import Swarm

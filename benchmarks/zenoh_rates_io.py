@@ -30,7 +30,8 @@ import zenoh
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from protocols import wire  # noqa: E402
+from protocols.wire.state import VehicleState, decode  # noqa: E402
+from protocols.wire.zenoh_config import ZenohSettings, build_config  # noqa: E402
 
 NET = "bench"
 
@@ -42,14 +43,9 @@ def free_port() -> int:
 
 
 def config(mode: str, listen: list[str], connect: list[str]) -> zenoh.Config:
-    c = zenoh.Config()
-    c.insert_json5("mode", json.dumps(mode))
-    c.insert_json5("scouting/multicast/enabled", "false")
-    if listen:
-        c.insert_json5("listen/endpoints", json.dumps(listen))
-    if connect:
-        c.insert_json5("connect/endpoints", json.dumps(connect))
-    return c
+    """A ``mode`` session on exactly these endpoints (skylane's rules: no multicast)."""
+    settings = ZenohSettings(connect=tuple(connect), listen=tuple(listen))
+    return build_config(settings, zenoh, default_mode=mode)
 
 
 def publisher(
@@ -63,48 +59,46 @@ def publisher(
 ) -> None:
     """Publish ``vehicles`` states at ``rate_hz`` each from ``start`` for ``seconds``, spread
     over the tick; print how many were sent inside ``window`` (unix s)."""
-    session = zenoh.open(config("peer", [], [endpoint]))
-    ids = [f"p{index}v{k}" for k in range(vehicles)]
-    pubs = [session.declare_publisher(f"skylane/{NET}/vehicle/{v}/state") for v in ids]
-    period = 1.0 / rate_hz
-    seq = 0
-    sent = 0
-    while True:
-        tick = start + seq * period
-        if tick - start > seconds:
-            break
-        for k, (vid, pub) in enumerate(zip(ids, pubs, strict=True)):
-            due = tick + period * k / vehicles
-            delay = due - time.time()
-            if delay > 0:
-                time.sleep(delay)
-            state = wire.VehicleState(
-                vehicle=vid,
-                network=NET,
-                link="L1",
-                state="FOLLOWING",
-                mode="GUIDED",
-                t_unix_s=time.time(),
-                lat_deg=40.4237,
-                lon_deg=-86.9212,
-                alt_m=200.0,
-                vel_ned_mps=(0.0, 10.0, 0.0),
-                q_link_m=(100.0, 1.0, 2.0),
-                p_link_mps=(10.0, 0.0, 0.0),
-                seq=seq,
-            )
-            pub.put(state.encode())
-            sent += window[0] <= state.t_unix_s <= window[1]
-        seq += 1
-    time.sleep(0.5)
-    session.close()
+    with zenoh.open(config("peer", [], [endpoint])) as session:
+        ids = [f"p{index}v{k}" for k in range(vehicles)]
+        pubs = [session.declare_publisher(f"skylane/{NET}/vehicle/{v}/state") for v in ids]
+        period = 1.0 / rate_hz
+        seq = 0
+        sent = 0
+        while True:
+            tick = start + seq * period
+            if tick - start > seconds:
+                break
+            for k, (vid, pub) in enumerate(zip(ids, pubs, strict=True)):
+                due = tick + period * k / vehicles
+                delay = due - time.time()
+                if delay > 0:
+                    time.sleep(delay)
+                state = VehicleState(
+                    vehicle=vid,
+                    network=NET,
+                    link="L1",
+                    state="FOLLOWING",
+                    mode="GUIDED",
+                    t_unix_s=time.time(),
+                    lat_deg=40.4237,
+                    lon_deg=-86.9212,
+                    alt_m=200.0,
+                    vel_ned_mps=(0.0, 10.0, 0.0),
+                    q_link_m=(100.0, 1.0, 2.0),
+                    p_link_mps=(10.0, 0.0, 0.0),
+                    seq=seq,
+                )
+                pub.put(state.encode())
+                sent += window[0] <= state.t_unix_s <= window[1]
+            seq += 1
+        time.sleep(0.5)
     print(json.dumps({"sent_in_window": sent}), flush=True)
 
 
 def router(endpoint: str, seconds: float) -> None:
-    session = zenoh.open(config("router", [endpoint], []))
-    time.sleep(seconds)
-    session.close()
+    with zenoh.open(config("router", [endpoint], [])):
+        time.sleep(seconds)  # a router serves until its time is up
 
 
 def main() -> None:
@@ -164,7 +158,7 @@ def main() -> None:
     def on_state(sample: zenoh.Sample) -> None:
         c0 = time.thread_time()
         now = time.time()
-        st = wire.decode(sample.payload.to_bytes())
+        st = decode(sample.payload.to_bytes())
         with lock:
             if window[0] <= st.t_unix_s <= window[1]:
                 lat.append(now - st.t_unix_s)

@@ -31,6 +31,7 @@ import numpy as np
 from protocols import Link, Problem, ProtocolRejected
 from protocols.control.entry import group_kappa_gamma, m_max
 from protocols.document.link import FloatArray
+from protocols.document.strict_json import decode_json
 
 ADMISSION_SCHEMA = "skylane.admission/1"
 KappaGamma = Callable[[FloatArray, FloatArray, Link], tuple[float, float]]
@@ -366,10 +367,7 @@ def parse_request(
         neither given nor known state.
     """
     source = f"admission request for {link.link_id}"
-    try:
-        doc = json.loads(bytes(payload or b"").decode("utf-8"))
-    except (UnicodeDecodeError, ValueError) as exc:
-        raise ProtocolRejected([Problem("", f"not a JSON object: {exc}")], source) from None
+    doc = decode_json(bytes(payload or b""), source)
     if not isinstance(doc, dict):
         raise ProtocolRejected([Problem("", "not a JSON object")], source)
     problems: list[Problem] = []

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -66,11 +66,8 @@ class MonitorConfig:
     late_entry_tolerance_s: float = 15.0  # a grant not used by slot + this has expired
     handover_grace_s: float = 5.0
     clear_after_s: float = 2.0
-    malfunction_window_s: float = 3.0  # vehicle time
-    malfunction_hold_s: float = 1.0  # vehicle time
-    malfunction_abs_mps2: float = 0.25
-    malfunction_rel: float = 0.25
-    max_command_mps2: float = 3.0
+    #: the malfunction test's thresholds (vehicle time); its max_gap_s follows stale_after_s
+    malfunction: MalfunctionCriterion = field(default_factory=MalfunctionCriterion)
 
 
 @dataclass(frozen=True)
@@ -155,14 +152,7 @@ class Monitor:
         }
         self.book = AlertBook(self.config.clear_after_s)
         c = self.config
-        self._criterion = MalfunctionCriterion(
-            c.malfunction_window_s,
-            c.malfunction_hold_s,
-            c.malfunction_abs_mps2,
-            c.malfunction_rel,
-            c.max_command_mps2,
-            2.0 * c.stale_after_s + 1.0,
-        )
+        self._criterion = replace(c.malfunction, max_gap_s=2.0 * c.stale_after_s + 1.0)
         self._now = 0.0
 
     # -- inputs -------------------------------------------------------------------------

@@ -9,14 +9,15 @@ The network schema has no routes; they come from a ``--routes FILE`` JSON object
 from __future__ import annotations
 
 import itertools
-import json
 import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 from protocols import Link, Network, Problem, ProtocolRejected, load_document
-from protocols.document.schema import NAME_PATTERN
+from protocols.document.schema import MAX_NETWORK_DOCUMENT_BYTES, NAME_PATTERN
+from protocols.document.strict_json import decode_json
+from protocols.errors import read_document
 
 ROUTE_SCHEMA = "skylane.route/1"
 _NAME = re.compile(NAME_PATTERN)
@@ -98,19 +99,8 @@ def parse_routes(doc: Any, network: Network, source: str = "") -> dict[str, tupl
 
 def load_routes(path: str | Path, network: Network) -> dict[str, tuple[str, ...]]:
     """Read a routes file (see :func:`parse_routes`); problems carry ``source = str(path)``."""
-    source = str(path)
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ProtocolRejected([Problem("", "no such file")], source) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ProtocolRejected([Problem("", f"cannot read: {exc}")], source) from None
-    try:
-        doc = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ProtocolRejected(
-            [Problem("", f"bad JSON: {exc.msg} at line {exc.lineno} column {exc.colno}")], source
-        ) from None
+    source, limit = str(path), MAX_NETWORK_DOCUMENT_BYTES
+    doc = decode_json(read_document(path, limit), source, limit)
     return parse_routes(doc, network, source)
 
 

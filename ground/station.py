@@ -16,6 +16,7 @@ from typing import Any
 from protocols import Link, Network, Problem, ProtocolRejected, link_to_document, parse_link
 from protocols.control.lam import estimate_lambda
 from protocols.control.safety import safety_constants
+from protocols.document.strict_json import decode_json
 from protocols.wire import topics
 from protocols.wire.signing import Signer
 from protocols.wire.state import decode
@@ -124,7 +125,7 @@ class GroundStation:
         """Operator swap of ``link_id``'s protocol; (reply, publications)."""
         source = f"swap {link_id}"
         try:
-            doc = json.loads(bytes(payload or b"").decode("utf-8"))
+            doc = decode_json(bytes(payload or b""), source)
             if isinstance(doc, dict) and doc.get("link") != link_id:
                 raise ProtocolRejected(
                     [Problem("link", f"is {doc.get('link')!r} but the swap is for {link_id!r}")],
@@ -164,7 +165,7 @@ class GroundStation:
     def on_route(self, vehicle: str, payload: bytes | None) -> tuple[bytes, list[Publication]]:
         """Operator route assignment; payload ``{"links": [...]}``; (reply, publications)."""
         try:
-            doc = json.loads(bytes(payload or b"").decode("utf-8"))
+            doc = decode_json(bytes(payload or b""), f"route {vehicle}")
             links = doc.get("links") if isinstance(doc, dict) else None
             with self._lock:
                 pub = self.broadcaster.set_route(vehicle, links)  # type: ignore[arg-type]

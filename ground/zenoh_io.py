@@ -22,96 +22,38 @@ import json
 import logging
 import threading
 from collections.abc import Callable, Sequence
-from pathlib import Path
 from typing import Any
 
 import zenoh
 
 from protocols.wire import topics
-from protocols.wire.zenoh_config import zenoh_reason
+from protocols.wire.endpoints import EndpointError
+from protocols.wire.zenoh_config import ZenohSettings, build_config, zenoh_reason
 
 from .broadcaster import Publication
 from .station import GroundStation
 
 log = logging.getLogger(__name__)
+#: an operator command: (name in the key, payload) -> (reply, publications to put)
+Handler = Callable[[str, bytes], tuple[bytes, list[Publication]]]
 
 
-class EndpointError(ValueError):
-    """A Zenoh endpoint that cannot be used (malformed, or the address cannot be bound)."""
+def open_session(settings: ZenohSettings) -> zenoh.Session:
+    """Open a Zenoh peer session (a context manager: ``with open_session(...) as s``).
 
-
-class ZenohConfigError(ValueError):
-    """A ``--zenoh-config`` file that cannot be read or that Zenoh refuses."""
-
-
-def load_config_file(path: str | Path) -> zenoh.Config:
-    """A Zenoh config from a JSON5 (or JSON, YAML) file; one :class:`ZenohConfigError` line
-    naming the file and Zenoh's reason if it cannot be used."""
-    try:
-        return zenoh.Config.from_file(str(path))
-    except zenoh.ZError as exc:
-        raise ZenohConfigError(f"Zenoh config {path}: {zenoh_reason(str(exc))}") from None
-
-
-def make_config(
-    listen: Sequence[str] = (),
-    connect: Sequence[str] = (),
-    config_file: str | Path | None = None,
-) -> zenoh.Config:
-    """A peer configuration with multicast scouting off and explicit endpoints.
-
-    With ``config_file`` (``--zenoh-config``, e.g. TLS and access control, see
-    docs/zenoh-security.md) the file is the base: its mode and endpoints stand unless
-    ``listen`` / ``connect`` are given, which replace the file's lists. Multicast scouting
-    is turned off whatever the file says.
+    Raises
+    ------
+    EndpointError
+        An endpoint is malformed or cannot be used (one line naming it).
+    ZenohConfigError
+        ``settings.config_file`` cannot be read or Zenoh refuses it.
     """
-    if config_file is None:
-        config = zenoh.Config()
-        config.insert_json5("mode", '"peer"')
-    else:
-        config = load_config_file(config_file)
-    config.insert_json5("scouting/multicast/enabled", "false")
-    for key, endpoints in (("listen/endpoints", listen), ("connect/endpoints", connect)):
-        for ep in endpoints:
-            if "/" not in ep or not ep.split("/", 1)[1]:
-                raise EndpointError(
-                    f"bad Zenoh endpoint {ep!r}: expected PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447"
-                )
-        if endpoints:
-            try:
-                config.insert_json5(key, json.dumps(list(endpoints)))
-            except zenoh.ZError as exc:
-                raise EndpointError(
-                    f"bad Zenoh endpoint in {list(endpoints)}: {zenoh_reason(str(exc))}"
-                ) from None
-    return config
-
-
-def file_endpoints(config: zenoh.Config) -> tuple[list[str], list[str]]:
-    """The (listen, connect) endpoints a config holds for its mode (for logs and waits)."""
-    mode = json.loads(config.get_json("mode")) or "peer"
-    out: list[list[str]] = []
-    for key in ("listen/endpoints", "connect/endpoints"):
-        value = json.loads(config.get_json(key))
-        if isinstance(value, dict):  # per-mode lists: {"router": [...], "peer": [...]}
-            value = value.get(mode, [])
-        out.append([str(v) for v in value] if isinstance(value, list) else [])
-    return out[0], out[1]
-
-
-def open_session(
-    listen: Sequence[str] = (),
-    connect: Sequence[str] = (),
-    config_file: str | Path | None = None,
-) -> zenoh.Session:
-    """Open a Zenoh peer session; one :class:`EndpointError` line if an endpoint is bad
-    (:class:`ZenohConfigError` if ``config_file`` cannot be used)."""
-    config = make_config(listen, connect, config_file)
+    config = build_config(settings, zenoh, default_mode="peer")
     try:
         return zenoh.open(config)
     except zenoh.ZError as exc:
-        eps = ", ".join([*listen, *connect])
-        where = f" with config {config_file}" if config_file is not None else ""
+        eps = ", ".join([*settings.listen, *settings.connect])
+        where = f" with config {settings.config_file}" if settings.config_file is not None else ""
         where += f" on {eps}" if eps else ("" if where else " on the default endpoints")
         raise EndpointError(f"cannot open Zenoh{where}: {zenoh_reason(str(exc))}") from None
 
@@ -194,46 +136,35 @@ class GroundNode:
             "a route query", lambda: self._reply_matching(query, self.station.route_publications())
         )
 
-    def _on_admission(self, query: zenoh.Query) -> None:
-        def handle() -> None:
-            key = str(query.key_expr)
-            link_id = topics.last_segment(key, -1)
-            if "*" in link_id or "$" in link_id:
-                query.reply_err(b'{"granted":false,"reason":"ask for one link"}')
-                return
-            payload = query.payload.to_bytes() if query.payload is not None else b""
-            reply = self.station.on_admission(link_id, payload)
-            query.reply(
-                topics.admission_key(self.station.name, link_id), reply, encoding="application/json"
-            )
+    def _answer(self, query: zenoh.Query, topic: topics.Topic, handle: Handler) -> None:
+        """Reply on the query's own key of ``topic`` with what ``handle(name, payload)``
+        answers, after putting the publications it returns (a swap's new version...)."""
+        name = topics.last_segment(str(query.key_expr), -1)
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+        reply, pubs = handle(name, payload)
+        self.publish(pubs)
+        query.reply(topic.key(self.station.name, name), reply, encoding="application/json")
 
-        self._guard("an admission request", handle)
+    def _on_admission(self, query: zenoh.Query) -> None:
+        def handle(link_id: str, payload: bytes) -> tuple[bytes, list[Publication]]:
+            return self.station.on_admission(link_id, payload), []
+
+        def answer() -> None:
+            if any(c in topics.last_segment(str(query.key_expr), -1) for c in "*$"):
+                query.reply_err(b'{"granted":false,"reason":"ask for one link"}')
+            else:
+                self._answer(query, topics.ADMISSION, handle)
+
+        self._guard("an admission request", answer)
 
     def _on_swap(self, query: zenoh.Query) -> None:
-        def handle() -> None:
-            link_id = topics.last_segment(str(query.key_expr), -1)
-            payload = query.payload.to_bytes() if query.payload is not None else b""
-            reply, pubs = self.station.on_swap(link_id, payload)
-            self.publish(pubs)
-            query.reply(
-                topics.swap_key(self.station.name, link_id), reply, encoding="application/json"
-            )
-
-        self._guard("a swap", handle)
+        self._guard("a swap", lambda: self._answer(query, topics.SWAP, self.station.on_swap))
 
     def _on_route_command(self, query: zenoh.Query) -> None:
-        def handle() -> None:
-            vehicle = topics.last_segment(str(query.key_expr), -1)
-            payload = query.payload.to_bytes() if query.payload is not None else b""
-            reply, pubs = self.station.on_route(vehicle, payload)
-            self.publish(pubs)
-            query.reply(
-                topics.route_command_key(self.station.name, vehicle),
-                reply,
-                encoding="application/json",
-            )
-
-        self._guard("a route command", handle)
+        self._guard(
+            "a route command",
+            lambda: self._answer(query, topics.ROUTE_COMMAND, self.station.on_route),
+        )
 
     def _on_state(self, sample: zenoh.Sample) -> None:
         self._guard("a state", lambda: self.station.on_state(sample.payload.to_bytes()))

@@ -50,6 +50,11 @@ are stamped but do not move the clock.
 
 Pure: the wall time is an argument (``time.monotonic()`` at the edge), so this is tested
 without sockets or sleeps. The Unix anchor is also an argument.
+
+The module also names the system's two clocks, :func:`unix_s` and :func:`monotonic_s`: the
+defaults the edges (``onboard.runner``, ``onboard.autopilot.mavlink_io``, ``onboard.startup``)
+are injected with. Nothing else in ``onboard`` reads the time; a lockstep run injects its
+simulated clock instead.
 """
 
 from __future__ import annotations
@@ -57,7 +62,18 @@ from __future__ import annotations
 import collections
 import math
 import threading
+import time
 from dataclasses import dataclass
+
+
+def unix_s() -> float:
+    """The system's Unix time, s (the executor's clock of a real aircraft)."""
+    return time.time()
+
+
+def monotonic_s() -> float:
+    """The system's monotonic time, s (timeouts, the watchdog, latencies)."""
+    return time.monotonic()
 
 
 @dataclass(frozen=True)

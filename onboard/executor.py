@@ -12,14 +12,14 @@ Phases (design.md §7, issue 4)::
     any commanding phase --(failsafe)--> FAILSAFE   (terminal; the pilot or RTL has it)
 
 ``now_s`` is the executor's clock in Unix seconds (telemetry ``t_s`` use the same clock), so
-protocol expiry and telemetry age are measured on one time base.
+protocol expiry and telemetry age are measured on one time base. The phases, the
+configuration and the state are :mod:`onboard.state`'s (re-exported here).
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field, replace
-from enum import StrEnum
+from dataclasses import replace
 from types import MappingProxyType
 
 import numpy as np
@@ -28,7 +28,6 @@ from onboard import failsafe as fs
 from onboard import neighbours as nb
 from onboard.autopilot.modes import requested_mode
 from onboard.guidance import (
-    GuidanceConfig,
     entering_acceleration,
     hold_guidance,
     own_in_link,
@@ -37,12 +36,18 @@ from onboard.guidance import (
     speed_window,
     to_guidance,
 )
-from onboard.protocol_cache import ProtocolCache, Verifier, accept_unsigned, offer
+from onboard.protocol_cache import offer
+from onboard.state import (
+    COMMANDING,
+    ExecutorConfig,
+    ExecutorState,
+    Phase,
+    evolve,
+)
 from onboard.types import (
     AdmissionRequest,
     Alert,
     AutopilotKind,
-    AutopilotStatus,
     Guidance,
     Inputs,
     LogLine,
@@ -53,103 +58,6 @@ from onboard.types import (
 from protocols.control.potentials import wall_distances_m
 from protocols.document.geometry import in_junction, inside_tube
 from protocols.document.link import Link
-
-
-class Phase(StrEnum):
-    WAITING = "WAITING"
-    ENTERING = "ENTERING"
-    FOLLOWING = "FOLLOWING"
-    TRANSITION = "TRANSITION"
-    EXITED = "EXITED"
-    FAILSAFE = "FAILSAFE"
-
-
-COMMANDING = (Phase.ENTERING, Phase.FOLLOWING, Phase.TRANSITION)
-
-
-@dataclass(frozen=True)
-class ExecutorConfig:
-    """Static configuration of one executor."""
-
-    vehicle: str
-    network: str
-    autopilot: AutopilotKind
-    guidance: GuidanceConfig = field(default_factory=GuidanceConfig)
-    failsafe: fs.FailsafeConfig = field(default_factory=fs.FailsafeConfig)
-    exit_action: ModeRequest = ModeRequest.LOITER
-    neighbour_max_age_s: float = 2.0
-    neighbour_merge_m: float = 1.0
-    #: own telemetry older than this (3 periods of the 20 Hz stream: two samples lost in a
-    #: row) is late: the executor holds its last setpoints (constant velocity, see
-    #: guidance.hold_guidance) until fresh telemetry or the stale-telemetry failsafe
-    hold_after_s: float = 0.15
-    #: WAITING does not start commanding while the last gap between own positions is longer
-    #: than this (half the stale-telemetry limit): a stream still at the autopilot's default
-    #: ~1 Hz (its rate request lost on a bad link) would trip that failsafe at once
-    stream_gap_max_s: float = 0.25
-    require_grant: bool = False  # wait in WAITING for an admission grant of the first link
-    admission_retry_s: float = 5.0
-    prestream_s: float = 1.0  # PX4: stream setpoints this long before asking for OFFBOARD
-    mode_retry_s: float = 2.0
-    route: tuple[str, ...] = ()  # fixed route (--route); a Zenoh route replaces it
-    verify: Verifier = field(default=accept_unsigned, compare=False)
-
-
-@dataclass(frozen=True)
-class ExecutorState:
-    """Everything the executor remembers between steps."""
-
-    phase: Phase = Phase.WAITING
-    link_id: str = ""  # link being flown (ENTERING: the first link of the route)
-    from_link_id: str = ""  # TRANSITION: the link being left
-    route: tuple[str, ...] = ()
-    route_index: int = 0
-    cache: ProtocolCache = field(default_factory=ProtocolCache)
-    neighbours: nb.NeighbourTable = field(default_factory=nb.NeighbourTable)
-    telemetry: OwnTelemetry | None = None
-    status: AutopilotStatus | None = None
-    source_seen_s: Mapping[str, float] = field(default_factory=lambda: MappingProxyType({}))
-    engaged: bool = False
-    engage_requested_s: float | None = None
-    stream_since_s: float | None = None
-    granted: frozenset[str] = frozenset()
-    admission_asked_s: float | None = None
-    refusals: int = 0  # the most consecutive refusals of any one command
-    # consecutive refusals per MAV_CMD: an ACCEPTED ack resets only its own command's count,
-    # so one command refused forever (ArduPlane's GUIDED_CHANGE_SPEED above AIRSPEED_MAX,
-    # while _ALTITUDE and _HEADING of the same step are accepted) still fails safe
-    refusals_by_command: Mapping[int, int] = field(default_factory=lambda: MappingProxyType({}))
-    last_refusal: str = ""
-    failsafe_kind: str = ""
-    failsafe_reason: str = ""
-    phase_since_s: float = 0.0
-    speed_ref_mps: float | None = None  # fixed-wing speed reference (see guidance.to_guidance)
-    climb_ref_mps: float | None = None  # fixed-wing climb and altitude references (same)
-    alt_ref_m: float | None = None
-    guidance_s: float | None = None  # time of the last guidance
-    last_guidance: Guidance | None = None  # held while own telemetry is late
-    held_steps: int = 0  # steps that held the last setpoints (telemetry late), in total
-    telemetry_gap_s: float | None = None  # between the last two own positions received
-
-
-def initial_state(config: ExecutorConfig) -> ExecutorState:
-    return ExecutorState(route=config.route)
-
-
-_STATE_FIELDS = frozenset(ExecutorState.__dataclass_fields__)
-
-
-def _evolve(state: ExecutorState, **changes: object) -> ExecutorState:
-    """``dataclasses.replace`` for the state, without its per-call field introspection (the
-    state has no ``__post_init__``, so copying the fields is the same); runs every step."""
-    unknown = changes.keys() - _STATE_FIELDS
-    if unknown:
-        raise TypeError(f"ExecutorState has no field {sorted(unknown)}")
-    new = object.__new__(ExecutorState)
-    fields = new.__dict__
-    fields.update(state.__dict__)
-    fields.update(changes)
-    return new
 
 
 def _absorb(
@@ -203,7 +111,7 @@ def _absorb(
     tel, old = inputs.telemetry, state.telemetry
     if tel is not None and old is not None and tel.t_s > old.t_s:
         gap = tel.t_s - old.t_s
-    new = _evolve(
+    new = evolve(
         state,
         cache=cache,
         neighbours=table,
@@ -224,9 +132,10 @@ def _go(state: ExecutorState, phase: Phase, now_s: float, **changes: object) -> 
     return replace(state, phase=phase, phase_since_s=now_s, **changes)  # type: ignore[arg-type]
 
 
-def _failsafe(
-    state: ExecutorState, trigger: fs.Trigger, now_s: float, log: list[LogLine]
+def _fail(
+    state: ExecutorState, trigger: fs.Trigger, now_s: float, log: list[LogLine], alerts: list[Alert]
 ) -> tuple[ExecutorState, Outputs]:
+    """Go to FAILSAFE: log it, alert after this step's other ``alerts``, hand back as told."""
     text = f"FAILSAFE {trigger.kind}: {trigger.reason}"
     action = "" if trigger.hand_back is None else f"; handing back with {trigger.hand_back}"
     log.append(LogLine(now_s, "error", text + action))
@@ -239,7 +148,20 @@ def _failsafe(
         engaged=False,
     )
     alert = Alert(now_s, trigger.kind, trigger.reason, state.link_id)
-    return new, Outputs(mode_request=trigger.hand_back, alerts=(alert,), log=tuple(log))
+    return new, Outputs(mode_request=trigger.hand_back, alerts=(*alerts, alert), log=tuple(log))
+
+
+def _abort(
+    state: ExecutorState,
+    kind: str,
+    why: str,
+    now_s: float,
+    config: ExecutorConfig,
+    log: list[LogLine],
+    alerts: list[Alert],
+) -> tuple[ExecutorState, Outputs]:
+    """:func:`_fail` while commanding: hand back with the configured failsafe action."""
+    return _fail(state, fs.Trigger(kind, why, config.failsafe.action), now_s, log, alerts)
 
 
 def step(
@@ -280,8 +202,7 @@ def step(
             link or state.cache.links.get(state.link_id), state.link_id, now_s, config.failsafe
         )
         if trigger is not None:
-            new, out = _failsafe(state, trigger, now_s, log)
-            return new, replace(out, alerts=(*alerts, *out.alerts))
+            return _fail(state, trigger, now_s, log, alerts)
     if state.phase is Phase.WAITING:
         return _waiting(state, now_s, config, log, alerts)
     return _commanding(state, now_s, config, engage_mode, log, alerts)
@@ -310,9 +231,7 @@ def _waiting(
         return stay()
     window = speed_window(link, config.guidance.envelope)
     if isinstance(window, str):
-        trigger = fs.Trigger("envelope", window, None)
-        new, out = _failsafe(state, trigger, now_s, log)
-        return new, replace(out, alerts=(*alerts, *out.alerts))
+        return _fail(state, fs.Trigger("envelope", window, None), now_s, log, alerts)
     if config.require_grant and first not in state.granted:
         # ask the ground for an entry slot (design.md §4 admission), again every retry period
         asked = state.admission_asked_s
@@ -360,13 +279,7 @@ def _commanding(
         if nxt is not None and bool(in_junction(q.reshape(1, 3), link, nxt)[0]):
             window = speed_window(nxt, config.guidance.envelope)
             if isinstance(window, str):
-                return _fail(
-                    state,
-                    fs.Trigger("envelope", window, config.failsafe.action),
-                    now_s,
-                    log,
-                    alerts,
-                )
+                return _abort(state, "envelope", window, now_s, config, log, alerts)
             log.append(
                 LogLine(now_s, "info", f"TRANSITION {link.link_id} -> {nxt_id} v{nxt.version}")
             )
@@ -388,13 +301,7 @@ def _commanding(
             if _past_exit(q, link):
                 if nxt_id:
                     why = f"past the exit of {link.link_id} without a valid protocol for {nxt_id}"
-                    return _fail(
-                        state,
-                        fs.Trigger("protocol", why, config.failsafe.action),
-                        now_s,
-                        log,
-                        alerts,
-                    )
+                    return _abort(state, "protocol", why, now_s, config, log, alerts)
                 log.append(LogLine(now_s, "info", f"EXITED {link.link_id}"))
                 new = _go(state, Phase.EXITED, now_s, engaged=False)
                 return new, Outputs(
@@ -409,27 +316,23 @@ def _commanding(
             in_prev = bool(inside_tube(q_prev.reshape(1, 3), previous)[0])
         if not in_next and not in_prev:
             why = f"left both {state.from_link_id} and {link.link_id} during the transition"
-            return _fail(
-                state, fs.Trigger("boundary", why, config.failsafe.action), now_s, log, alerts
-            )
+            return _abort(state, "boundary", why, now_s, config, log, alerts)
         if in_next and not in_prev:
             log.append(LogLine(now_s, "info", f"FOLLOWING {link.link_id}"))
             state = _go(state, Phase.FOLLOWING, now_s, from_link_id="")
 
     window = speed_window(link, config.guidance.envelope)
     if isinstance(window, str):
-        return _fail(
-            state, fs.Trigger("envelope", window, config.failsafe.action), now_s, log, alerts
-        )
+        return _abort(state, "envelope", window, now_s, config, log, alerts)
     age_s = now_s - telemetry.t_s
     last = state.last_guidance
     if age_s > config.hold_after_s and last is not None and last.link_id == link.link_id:
         # late own telemetry (lost or delayed samples): constant velocity, no new law
         guidance = hold_guidance(last, now_s)
-        state = _evolve(state, held_steps=state.held_steps + 1)
+        state = evolve(state, held_steps=state.held_steps + 1)
     else:
         guidance = _law(state, telemetry, q, p, rot, link, window, age_s, now_s, config)
-    state = _evolve(
+    state = evolve(
         state,
         speed_ref_mps=guidance.speed_mps,
         climb_ref_mps=guidance.climb_mps,
@@ -517,25 +420,7 @@ def _engagement(
     return state, None, px4
 
 
-def _fail(
-    state: ExecutorState, trigger: fs.Trigger, now_s: float, log: list[LogLine], alerts: list[Alert]
-) -> tuple[ExecutorState, Outputs]:
-    new, out = _failsafe(state, trigger, now_s, log)
-    return new, replace(out, alerts=(*alerts, *out.alerts))
-
-
 def _past_exit(q_m: np.ndarray, link: Link) -> bool:
     """Beyond the exit face (A_exit q > b_exit for some row)."""
     values = link.exit.A @ q_m - link.exit.b_m
     return bool(np.any(values > 0.0))
-
-
-__all__ = [
-    "COMMANDING",
-    "ExecutorConfig",
-    "ExecutorState",
-    "Guidance",
-    "Phase",
-    "initial_state",
-    "step",
-]

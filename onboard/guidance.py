@@ -1,7 +1,7 @@
 """From own telemetry and neighbours to a :class:`~onboard.types.Guidance`, for one link.
 
 Pure numerics around the protocols package: own state into the link frame
-(:mod:`protocols.document.frames`, pymap3d underneath), the APF law
+(:class:`protocols.document.frames.LinkFrame`), the APF law
 (:func:`protocols.control.apf.acceleration_for`),
 the fixed-wing feedback linearisation (:mod:`protocols.control.kinematics`), back to NED and
 compass.
@@ -18,11 +18,7 @@ from onboard.types import Guidance, OwnTelemetry, SpeedEnvelope
 from protocols.control.apf import acceleration_for
 from protocols.control.kinematics import FixedWingLimits, to_fixed_wing
 from protocols.control.potentials import wall_planes
-from protocols.document.frames import (
-    enu_from_link_rotation,
-    heading_deg_from_theta,
-    ned_to_link_vectors,
-)
+from protocols.document.frames import LinkFrame
 from protocols.document.link import FloatArray, Link
 
 
@@ -75,99 +71,19 @@ def speed_window(link: Link, envelope: SpeedEnvelope | None) -> tuple[float, flo
     return lo, hi
 
 
-#: the NED -> link rotation is cached per (link frame, 0.001 deg cell): the local NED frame turns
-#: by ~1.6e-5 rad across a cell, far below every other error of the loop
-_ROTATION_CELL_DEG = 1e-3
-
-
-_ROTATIONS: dict[tuple[int, int, int], tuple[Link, FloatArray]] = {}
-_ROTATIONS_MAX = 4096
-
-
 def ned_to_link_rotation(telemetry: OwnTelemetry, link: Link) -> FloatArray:
-    """R (3, 3) with ``v_link = v_ned @ R`` at the vehicle (and ``v_ned = v_link @ R.T``).
-
-    From :func:`protocols.document.frames.ned_to_link_vectors` (the local NED frame turns with
-    position), evaluated once per 0.001 deg cell and link and cached (a pure memo: same
-    inputs, same result), so a step's three vector conversions cost a matrix product each.
-    """
-    key = (id(link), round(telemetry.lat_deg / _ROTATION_CELL_DEG),
-           round(telemetry.lon_deg / _ROTATION_CELL_DEG))  # fmt: skip
-    hit = _ROTATIONS.get(key)
-    if hit is not None and hit[0] is link:  # the link is kept in the entry: ids stay unique
-        return hit[1]
-    rot = np.asarray(
-        ned_to_link_vectors(
-            np.eye(3),
-            link,
-            lat_deg=key[1] * _ROTATION_CELL_DEG,
-            lon_deg=key[2] * _ROTATION_CELL_DEG,
-        ),
-        dtype=np.float64,
-    )
-    rot.setflags(write=False)
-    if len(_ROTATIONS) >= _ROTATIONS_MAX:
-        _ROTATIONS.clear()
-    _ROTATIONS[key] = (link, rot)
-    return rot
-
-
-# WGS-84, as pymap3d's default ellipsoid
-_WGS84_A_M = 6378137.0
-_WGS84_B_M = 6356752.31424518
-_WGS84_B2_A2 = (_WGS84_B_M / _WGS84_A_M) ** 2
-
-
-def _ecef_m(lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, float, float]:
-    """pymap3d.geodetic2ecef (WGS-84) for one point, on floats (no arrays, no Ellipsoid)."""
-    lat, lon = math.radians(lat_deg), math.radians(lon_deg)
-    cos_lat, sin_lat = math.cos(lat), math.sin(lat)
-    n = _WGS84_A_M**2 / math.hypot(_WGS84_A_M * cos_lat, _WGS84_B_M * sin_lat)
-    return (
-        (n + alt_m) * cos_lat * math.cos(lon),
-        (n + alt_m) * cos_lat * math.sin(lon),
-        (n * _WGS84_B2_A2 + alt_m) * sin_lat,
-    )
-
-
-_FRAMES: dict[int, tuple[Link, tuple[float, float, float], FloatArray]] = {}
-
-
-def _link_frame(link: Link) -> tuple[tuple[float, float, float], FloatArray]:
-    """(origin ECEF, C) with ``q = C @ (ecef - origin)``: the same affine map as
-    :func:`protocols.document.frames.geodetic_to_link` (ECEF -> ENU at the origin -> link axes),
-    computed once per link instead of per step."""
-    hit = _FRAMES.get(id(link))
-    if hit is not None and hit[0] is link:
-        return hit[1], hit[2]
-    o = link.origin
-    lat0, lon0 = math.radians(o.lat_deg), math.radians(o.lon_deg)
-    sl, cl, sp, cp = math.sin(lon0), math.cos(lon0), math.sin(lat0), math.cos(lat0)
-    ecef_to_enu = np.array([[-sl, cl, 0.0], [-sp * cl, -sp * sl, cp], [cp * cl, cp * sl, sp]])
-    c = enu_from_link_rotation(link).T @ ecef_to_enu
-    c.setflags(write=False)
-    origin = _ecef_m(o.lat_deg, o.lon_deg, o.alt_m)
-    if len(_FRAMES) >= _ROTATIONS_MAX:
-        _FRAMES.clear()
-    _FRAMES[id(link)] = (link, origin, c)  # the link is kept in the entry: ids stay unique
-    return origin, c
-
-
-def position_in_link(lat_deg: float, lon_deg: float, alt_m: float, link: Link) -> FloatArray:
-    """One geodetic point in ``link``'s frame, (3,) m:
-    :func:`protocols.document.frames.geodetic_to_link`
-    without its per-call array and ellipsoid set-up (agrees to ~1e-9 m)."""
-    (x0, y0, z0), c = _link_frame(link)
-    x, y, z = _ecef_m(lat_deg, lon_deg, alt_m)
-    q: FloatArray = c @ np.array((x - x0, y - y0, z - z0))
-    return q
+    """R (3, 3) with ``v_link = v_ned @ R`` at the vehicle (and ``v_ned = v_link @ R.T``):
+    :meth:`protocols.document.frames.LinkFrame.ned_rotation` (the local NED frame turns
+    with position), exact, so a step's three vector conversions cost a matrix product each."""
+    return LinkFrame.of(link).ned_rotation(telemetry.lat_deg, telemetry.lon_deg)
 
 
 def own_in_link(telemetry: OwnTelemetry, link: Link) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Own position (m) and velocity (m/s) in ``link``'s frame, each (3,), and the rotation R
     of :func:`ned_to_link_rotation`."""
-    q = position_in_link(telemetry.lat_deg, telemetry.lon_deg, telemetry.alt_m, link)
-    rot = ned_to_link_rotation(telemetry, link)
+    frame = LinkFrame.of(link)
+    q = frame.point(telemetry.lat_deg, telemetry.lon_deg, telemetry.alt_m)
+    rot = frame.ned_rotation(telemetry.lat_deg, telemetry.lon_deg)
     p = np.asarray(telemetry.vel_ned_mps, dtype=np.float64) @ rot
     return q, p, rot
 
@@ -332,7 +248,7 @@ def to_guidance(
         # the fixed-wing command is speed + course + climb: make the velocity form agree
         p_cmd = np.array([speed * math.cos(theta_cmd), speed * math.sin(theta_cmd), climb])
     vel_ned = p_cmd @ rot.T
-    course = float(np.asarray(heading_deg_from_theta(theta_cmd, link)).reshape(-1)[0]) % 360.0
+    course = float(LinkFrame.of(link).heading_deg(theta_cmd)) % 360.0
     return Guidance(
         t_s=now_s,
         link_id=link.link_id,

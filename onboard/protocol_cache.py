@@ -30,8 +30,8 @@ from typing import Any
 from onboard.types import Alert, LogLine, ProtocolOffer
 from protocols.document.link import Link
 from protocols.document.loader import parse_link
+from protocols.document.strict_json import decode_json
 from protocols.errors import Problem, ProtocolRejected
-from protocols.wire.canonical import decode_json
 from protocols.wire.signing import DEFAULT_SKEW_S, SIGNED_SCHEMA, freshness_problems
 
 ENVELOPE_KEYS = ("key_id", "signature")

@@ -18,6 +18,8 @@ from dataclasses import dataclass
 from enum import StrEnum
 from typing import Literal
 
+from protocols.wire.mavlink_ids import Result
+
 Vec3 = tuple[float, float, float]
 
 #: altitudes (m AMSL) an aircraft can report: below the Dead Sea shore to the Karman line
@@ -105,7 +107,7 @@ class CommandAck:
 
     @property
     def accepted(self) -> bool:
-        return self.result in (0, 5)  # ACCEPTED, IN_PROGRESS
+        return self.result in (Result.ACCEPTED, Result.IN_PROGRESS)
 
 
 @dataclass(frozen=True)

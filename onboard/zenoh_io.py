@@ -8,13 +8,16 @@ Keys (design.md §4), with ``<net>`` the network and ``<id>`` this vehicle::
     skylane/<net>/alert/<kind>/<id>         alerts out (JSON)
     skylane/<net>/alive/<id>                liveliness token
 
-The session is a peer with multicast scouting off and explicit endpoints. Zenoh calls back
+The session (:func:`session_config`) is a client of the ground when the vehicle only
+connects, a peer when it listens, with multicast scouting off and explicit endpoints; it is
+opened as a context manager and closed with the :class:`ZenohIO`. Zenoh calls back
 on its own threads; callbacks only append to lock-protected buffers that the runner drains
 once per step (latest-value semantics for the route, every protocol document kept in order).
 """
 
 from __future__ import annotations
 
+import contextlib
 import heapq
 import json
 import logging
@@ -27,72 +30,58 @@ from typing import Any
 import zenoh
 
 from onboard.neighbours import StateOrder
+from onboard.ports import ZenohInbox
 from onboard.protocol_cache import offer_from_bytes
 from onboard.types import AdmissionRequest, Alert, NeighbourObservation, ProtocolOffer
-from protocols.errors import ProtocolRejected
+from protocols.errors import ProtocolRejected, UserError
 from protocols.wire import topics
 from protocols.wire.faults import FaultConfig, FaultCounters, FaultModel
 from protocols.wire.state import VehicleState, decode
-from protocols.wire.zenoh_config import zenoh_reason
+from protocols.wire.zenoh_config import (
+    ZenohSettings,
+    build_config,
+    config_endpoints,
+    executor_mode,
+    zenoh_reason,
+)
 
 log = logging.getLogger("skylane.onboard.zenoh")
 
 
-class ZenohNotYetReachable(OSError):
+class ZenohSessionError(UserError, OSError):
+    """The Zenoh session cannot be opened (one line naming Zenoh's reason, exit 2)."""
+
+
+class ZenohNotYetReachable(ZenohSessionError):
     """A client session found nothing at its connect endpoints (the caller may retry)."""
 
 
-class ZenohConfigError(OSError):
-    """A ``--zenoh-config`` file that cannot be read or that Zenoh refuses (one line, exit 2)."""
-
-
-def load_config_file(path: str) -> zenoh.Config:
-    """A Zenoh config from a JSON5 (or JSON, YAML) file, or :class:`ZenohConfigError`."""
-    try:
-        return zenoh.Config.from_file(str(path))
-    except zenoh.ZError as exc:
-        raise ZenohConfigError(f"Zenoh config {path}: {zenoh_reason(str(exc))}") from None
-
-
-def config_connect_endpoints(config: zenoh.Config) -> list[str]:
-    """The connect endpoints a config holds for its mode (to wait for one of them)."""
-    mode = json.loads(config.get_json("mode")) or "peer"
-    value = json.loads(config.get_json("connect/endpoints"))
-    if isinstance(value, dict):  # per-mode lists: {"peer": [...], "client": [...]}
-        value = value.get(mode, [])
-    return [str(v) for v in value] if isinstance(value, list) else []
-
-
-def make_config(
-    connect: Sequence[str] = (), listen: Sequence[str] = (), config_file: str | None = None
-) -> zenoh.Config:
-    """A session configuration with multicast scouting off and explicit endpoints.
+def session_config(settings: ZenohSettings) -> zenoh.Config:
+    """An executor's session configuration (:func:`protocols.wire.zenoh_config.build_config`).
 
     Without a file the mode is ``client`` when the vehicle only connects (the usual case: to
     the ground), so that the ground routes the other vehicles' states to it (a peer that
     connects to a peer gets that peer's own publications only, not what its other peers
-    publish: tests/onboard/test_onboard_zenoh_io.py shows both), and ``peer`` when it listens.
+    publish: tests/onboard/test_onboard_zenoh_io.py shows both), and ``peer`` when it listens
+    (:func:`~protocols.wire.zenoh_config.executor_mode`); its endpoints are exactly the given
+    ones (a peer does not listen on Zenoh's default ``tcp/[::]:0``). With a file
+    (``--zenoh-config``: TLS, a client of the ground, docs/zenoh-security.md) the file's mode
+    and endpoints stand unless endpoints are given. Multicast scouting is off either way.
 
-    With ``config_file`` (``--zenoh-config``: TLS, a client of the ground, see
-    docs/zenoh-security.md) the file is the base: its mode and endpoints stand unless
-    ``connect`` / ``listen`` are given, which replace the file's lists; multicast scouting
-    is turned off whatever the file says.
+    Raises
+    ------
+    ZenohConfigError
+        The file cannot be read or Zenoh refuses it.
+    EndpointError
+        Zenoh refuses an endpoint.
     """
-    if config_file is None:
-        conf = zenoh.Config()
-        conf.insert_json5("mode", '"client"' if connect and not listen else '"peer"')
-    else:
-        conf = load_config_file(config_file)
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    for key, endpoints in (("connect/endpoints", connect), ("listen/endpoints", listen)):
-        if endpoints or config_file is None:
-            try:
-                conf.insert_json5(key, json.dumps(list(endpoints)))
-            except zenoh.ZError as exc:
-                raise ZenohConfigError(
-                    f"bad Zenoh endpoint in {list(endpoints)}: {zenoh_reason(str(exc))}"
-                ) from None
-    return conf
+    config: zenoh.Config = build_config(settings, zenoh, default_mode=executor_mode(settings))
+    if settings.config_file is None:
+        for key, given in (("connect/endpoints", settings.connect),
+                           ("listen/endpoints", settings.listen)):  # fmt: skip
+            if not given:
+                config.insert_json5(key, "[]")
+    return config
 
 
 def parse_route(
@@ -133,11 +122,9 @@ class ZenohIO:
         network: str,
         vehicle: str,
         *,
-        connect: Sequence[str] = (),
-        listen: Sequence[str] = (),
         clock: Callable[[], float],
+        settings: ZenohSettings | None = None,
         faults: FaultConfig | None = None,
-        config_file: str | None = None,
     ) -> None:
         self.network = network
         self.vehicle = vehicle
@@ -151,21 +138,27 @@ class ZenohIO:
         self._held_n = 0
         self._order = StateOrder()  # duplicates and overtaken states dropped, by sender
         self._own_state_key = topics.state_key(network, vehicle)
-        self._config = make_config(connect, listen, config_file)
+        self._config = session_config(settings or ZenohSettings())
         self._inbox = _Inbox()
+        self._stack = contextlib.ExitStack()
         self._session: Any = None
         self._entities: list[Any] = []
         self._watched: set[str] = set()
         self._state_pub: Any = None
 
+    @property
+    def connect_endpoints(self) -> list[str]:
+        """Where the session connects (the given endpoints, or the config file's)."""
+        return config_endpoints(self._config.get_json)[1]
+
     def __enter__(self) -> ZenohIO:
         try:
-            self._session = zenoh.open(self._config)
+            self._session = self._stack.enter_context(zenoh.open(self._config))
         except zenoh.ZError as exc:
             reason = zenoh_reason(str(exc))
             if reason.startswith("Unable to connect"):  # a client with no router or peer up yet
                 raise ZenohNotYetReachable(f"cannot open the Zenoh session: {reason}") from None
-            raise OSError(f"cannot open the Zenoh session: {reason}") from None
+            raise ZenohSessionError(f"cannot open the Zenoh session: {reason}") from None
         s, net = self._session, self.network
         self._entities.append(s.liveliness().declare_token(topics.alive_key(net, self.vehicle)))
         self._entities.append(
@@ -188,9 +181,8 @@ class ZenohIO:
                 log.debug("undeclare: %s", exc)
         self._entities.clear()
         self._state_pub = None
-        if self._session is not None:
-            self._session.close()
-            self._session = None
+        self._session = None
+        self._stack.close()  # closes the session opened in __enter__
 
     def watch_links(self, link_ids: Sequence[str]) -> None:
         """Subscribe to these links' protocols and ``get`` their current version (late joiner)."""
@@ -329,12 +321,9 @@ class ZenohIO:
         with self._inbox.lock:
             return frozenset(k for k, slot in self._inbox.grants.items() if slot <= now_unix_s)
 
-    def drain(
-        self,
-    ) -> tuple[
-        list[ProtocolOffer], list[NeighbourObservation], tuple[str, ...] | None, float | None
-    ]:
-        """(protocol offers, neighbour sightings, latest route or None, last sample time)."""
+    def drain(self) -> ZenohInbox:
+        """Protocol offers, neighbour sightings, the latest route or None, and the last time
+        the source showed it is alive."""
         inbox = self._inbox
         if self._faults is not None:  # delayed states now due arrive now (at their due time)
             now = self.clock()
@@ -352,7 +341,7 @@ class ZenohIO:
             seen = inbox.last_sample_s
         if self._session is not None and list(self._session.info.peers_zid()):
             seen = self.clock()  # connected to a peer: the source is alive even if quiet
-        return protocols, neighbours, route, seen
+        return ZenohInbox(protocols, neighbours, route, seen)
 
     def connected(self) -> bool:
         """Whether the session has at least one peer or router right now."""

@@ -1,9 +1,8 @@
 """skylane protocols: the link model, its validation and the paper's math (pure, vectorised).
 
 Only the model, the errors and the loader are imported here, so that ``import protocols``
-stays light and the math modules (``protocols.control.apf``, ``protocols.document.geometry``, ...)
-are
-imported by name where they are used.
+stays light; the math (``protocols.control``), the documents (``protocols.document``) and
+trust and wire (``protocols.wire``) are imported by module name where they are used.
 """
 
 from protocols.document.link import Faces, Link, Network, Origin

@@ -8,6 +8,7 @@ catches the subclass.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -60,7 +61,18 @@ class LinkInfeasible(UserError, ValueError):
 
 
 class FileTooLarge(UserError, ValueError):
-    """A file larger than the limit for what it should hold (never read whole)."""
+    """A file larger than the limit for what it should hold (never read whole).
+
+    Attributes
+    ----------
+    size_bytes, limit_bytes : int
+        The file's size and the limit it broke, bytes.
+    """
+
+    def __init__(self, path: str | Path, size_bytes: int, limit_bytes: int, what: str) -> None:
+        self.size_bytes = size_bytes
+        self.limit_bytes = limit_bytes
+        super().__init__(f"{path}: {what} larger than {limit_bytes} bytes")
 
 
 def read_bounded(path: str | Path, limit_bytes: int, what: str = "file") -> bytes:
@@ -71,10 +83,42 @@ def read_bounded(path: str | Path, limit_bytes: int, what: str = "file") -> byte
     FileTooLarge
         The file holds more than ``limit_bytes``.
     OSError
-        It cannot be opened or read (its message names the path).
+        It cannot be opened or read (its message names the path); :func:`unreadable` words
+        it for a :class:`Problem`.
     """
     with open(path, "rb") as f:
         data = f.read(limit_bytes + 1)
-    if len(data) > limit_bytes:
-        raise FileTooLarge(f"{path}: {what} larger than {limit_bytes} bytes")
+        if len(data) > limit_bytes:
+            raise FileTooLarge(
+                path, max(len(data), os.fstat(f.fileno()).st_size), limit_bytes, what
+            )
     return data
+
+
+def unreadable(exc: OSError, what: str = "file") -> str:
+    """Why a file that :func:`read_bounded` could not read is refused, as a problem's reason."""
+    if isinstance(exc, FileNotFoundError):
+        return "no such file"
+    if isinstance(exc, IsADirectoryError):
+        return f"is a directory, not a {what}"
+    if isinstance(exc, PermissionError):
+        return "permission denied"
+    return f"cannot read: {exc.strerror}"
+
+
+def read_document(path: str | Path, limit_bytes: int) -> bytes:
+    """The bytes of a document file (a link, network, routes or signed file), bounded.
+
+    Raises
+    ------
+    ProtocolRejected
+        One problem on the file as a whole (``source`` is the path): missing, a directory,
+        unreadable, or larger than ``limit_bytes``.
+    """
+    try:
+        return read_bounded(path, limit_bytes, "document")
+    except FileTooLarge as exc:
+        reason = f"document is {exc.size_bytes} bytes; the limit is {limit_bytes} bytes"
+        raise ProtocolRejected([Problem("", reason)], str(path)) from None
+    except OSError as exc:
+        raise ProtocolRejected([Problem("", unreadable(exc))], str(path)) from None

@@ -24,26 +24,10 @@ import pymap3d
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from pymavlink.generator import mavcrc
 
+from protocols.wire.mavlink_ids import Cmd, Frame, Msg
 from protocols.wire.mavlink_signing import IFLAG_SIGNED
-from sitl.firmware.flavours import Frame, Msg
+from sitl.firmware import requests as rq
 from sitl.firmware.params import ParamValue
-from sitl.firmware.requests import (
-    Ack,
-    AttitudeTarget,
-    CommandRequest,
-    MessageInterval,
-    MissionCount,
-    MissionRequestList,
-    ParamRequestList,
-    ParamRequestRead,
-    ParamSetRequest,
-    PositionTarget,
-    Reply,
-    Request,
-    RequestDataStream,
-    SetModeRequest,
-    StatusText,
-)
 from sitl.link_signing import LinkSigning, SetupSigning
 
 log = logging.getLogger(__name__)
@@ -129,7 +113,17 @@ def frame_bytes(
     inside the CRC, so it is set before the CRC is computed.
     """
     p = payload.rstrip(b"\x00") or b"\x00"
-    header = _HEADER.pack(0xFD, len(p), incompat, 0, seq, sysid, compid, packer.id_lo, packer.id_hi)
+    header = _HEADER.pack(
+        mavlink2.PROTOCOL_MARKER_V2,
+        len(p),
+        incompat,
+        0,
+        seq,
+        sysid,
+        compid,
+        packer.id_lo,
+        packer.id_hi,
+    )
     body = header[1:] + p
     return header[:1] + body + _CRC.pack(_crc16(body + packer.crc_extra, 0xFFFF))
 
@@ -159,15 +153,14 @@ class Geodesy:
 
 
 # commands whose param5/param6 (COMMAND_INT x/y) are a latitude and longitude
-LOCATION_COMMANDS = frozenset((16, 17, 21, 22, 179, 192))
-GLOBAL_FRAMES = frozenset(
+LOCATION_COMMANDS = frozenset(
     (
-        Frame.GLOBAL,
-        Frame.GLOBAL_RELATIVE_ALT,
-        Frame.GLOBAL_INT,
-        Frame.GLOBAL_RELATIVE_ALT_INT,
-        Frame.GLOBAL_TERRAIN_ALT,
-        Frame.GLOBAL_TERRAIN_ALT_INT,
+        Cmd.NAV_WAYPOINT,
+        Cmd.NAV_LOITER_UNLIM,
+        Cmd.NAV_LAND,
+        Cmd.NAV_TAKEOFF,
+        Cmd.DO_SET_HOME,
+        Cmd.DO_REPOSITION,
     )
 )
 
@@ -220,9 +213,9 @@ class VehicleLink:
         self.seq = (self.seq + 1) & 0xFF
         return out
 
-    def encode_reply(self, reply: Reply, now_boot_ms: int) -> bytes | None:
+    def encode_reply(self, reply: rq.Reply, now_boot_ms: int) -> bytes | None:
         """Frames for the replies that carry their own data (SendMessage is telemetry's)."""
-        if isinstance(reply, Ack):
+        if isinstance(reply, rq.Ack):
             return self.frame(
                 Msg.COMMAND_ACK,
                 (
@@ -245,11 +238,11 @@ class VehicleLink:
                     reply.index,
                 ),
             )
-        if isinstance(reply, StatusText):
+        if isinstance(reply, rq.StatusText):
             return self.frame(Msg.STATUSTEXT, (int(reply.severity), reply.text[:50], 0, 0))
-        if isinstance(reply, MessageInterval):
+        if isinstance(reply, rq.MessageInterval):
             return self.frame(Msg.MESSAGE_INTERVAL, (reply.msg_id & 0xFFFF, int(reply.interval_us)))
-        if isinstance(reply, MissionCount):
+        if isinstance(reply, rq.MissionCount):
             return self.frame(
                 Msg.MISSION_COUNT,
                 (
@@ -262,7 +255,7 @@ class VehicleLink:
         return None
 
     # ---------------------------------------------------------------- in
-    def feed(self, data: bytes) -> list[Request | SetupSigning]:
+    def feed(self, data: bytes) -> list[rq.Request | SetupSigning]:
         """Parse a datagram; returns the requests addressed to this vehicle (never raises).
 
         Every datagram is parsed on its own (clients send whole frames per datagram), so a
@@ -280,7 +273,7 @@ class VehicleLink:
             self._new_parser()
             self.bad_frames += 1
             return []
-        out: list[Request | SetupSigning] = []
+        out: list[rq.Request | SetupSigning] = []
         for m in msgs:
             if self.signing.signer is not None and not self._signed_ok(m):
                 continue  # unsigned, forged or replayed: changes nothing
@@ -309,7 +302,7 @@ class VehicleLink:
         comp = getattr(m, "target_component", 0)
         return comp in (0, self.compid)
 
-    def _translate(self, m: Any) -> Request | SetupSigning | None:
+    def _translate(self, m: Any) -> rq.Request | SetupSigning | None:
         t = m.get_type()
         if t in ("BAD_DATA", "UNKNOWN") or t.startswith("UNKNOWN"):
             self.bad_frames += 1
@@ -322,7 +315,7 @@ class VehicleLink:
             pos = None
             if m.command in LOCATION_COMMANDS:
                 pos = self._latlon_to_enu(m.param5, m.param6)
-            return CommandRequest(
+            return rq.CommandRequest(
                 m.command,
                 (m.param1, m.param2, m.param3, m.param4),
                 m.param5,
@@ -334,9 +327,9 @@ class VehicleLink:
             )
         if t == "COMMAND_INT":
             pos = None
-            if m.command in LOCATION_COMMANDS and m.frame in GLOBAL_FRAMES:
+            if m.command in LOCATION_COMMANDS and m.frame in rq.GLOBAL_FRAMES:
                 pos = self._latlon_to_enu(m.x * 1e-7, m.y * 1e-7)
-            return CommandRequest(
+            return rq.CommandRequest(
                 m.command,
                 (m.param1, m.param2, m.param3, m.param4),
                 float(m.x),
@@ -347,9 +340,9 @@ class VehicleLink:
                 *src,
             )
         if t == "SET_MODE":
-            return SetModeRequest(m.base_mode, m.custom_mode)
+            return rq.SetModeRequest(m.base_mode, m.custom_mode)
         if t == "SET_POSITION_TARGET_LOCAL_NED":
-            return PositionTarget(
+            return rq.PositionTarget(
                 m.coordinate_frame,
                 m.type_mask,
                 (m.x, m.y, m.z),
@@ -360,7 +353,7 @@ class VehicleLink:
             )
         if t == "SET_POSITION_TARGET_GLOBAL_INT":
             target: tuple[float, float, float] | None = None
-            if m.coordinate_frame in GLOBAL_FRAMES:
+            if m.coordinate_frame in rq.GLOBAL_FRAMES:
                 xy = self._latlon_to_enu(m.lat_int * 1e-7, m.lon_int * 1e-7)
                 z = (
                     m.alt - self.geo.alt_m
@@ -369,7 +362,7 @@ class VehicleLink:
                 )
                 if xy is not None:
                     target = (xy[0], xy[1], float(z))
-            return PositionTarget(
+            return rq.PositionTarget(
                 m.coordinate_frame,
                 m.type_mask,
                 (0.0, 0.0, 0.0),
@@ -381,17 +374,17 @@ class VehicleLink:
             )
         if t == "SET_ATTITUDE_TARGET":
             q = tuple(float(v) for v in m.q)
-            return AttitudeTarget(m.type_mask, (q[0], q[1], q[2], q[3]), float(m.thrust))
+            return rq.AttitudeTarget(m.type_mask, (q[0], q[1], q[2], q[3]), float(m.thrust))
         if t == "PARAM_REQUEST_LIST":
-            return ParamRequestList()
+            return rq.ParamRequestList()
         if t == "PARAM_REQUEST_READ":
-            return ParamRequestRead(_text(m.param_id), m.param_index)
+            return rq.ParamRequestRead(_text(m.param_id), m.param_index)
         if t == "PARAM_SET":
-            return ParamSetRequest(_text(m.param_id), m.param_value, m.param_type)
+            return rq.ParamSetRequest(_text(m.param_id), m.param_value, m.param_type)
         if t == "REQUEST_DATA_STREAM":
-            return RequestDataStream(m.req_stream_id, m.req_message_rate, bool(m.start_stop))
+            return rq.RequestDataStream(m.req_stream_id, m.req_message_rate, bool(m.start_stop))
         if t == "MISSION_REQUEST_LIST":
-            return MissionRequestList(getattr(m, "mission_type", 0))
+            return rq.MissionRequestList(getattr(m, "mission_type", 0))
         if t == "SETUP_SIGNING":
             return SetupSigning(bytes(m.secret_key), int(m.initial_timestamp), *src)
         return None

@@ -95,6 +95,15 @@ def _in_range(pos: FloatArray, i: int, cfg: SensorConfig) -> tuple[IntArray, Flo
     return _nearest(ids, d[ids], cfg.max_targets)
 
 
+def _detected(
+    pos: FloatArray, i: int, cfg: SensorConfig, rng: np.random.Generator
+) -> tuple[IntArray, FloatArray]:
+    """The others within range of ``i`` (nearest first) that survive the dropouts."""
+    ids, d = _in_range(pos, i, cfg)
+    keep = _keep(ids.size, cfg, rng)
+    return ids[keep], d[keep]
+
+
 def _nearest(ids: IntArray, d: FloatArray, k: int | None) -> tuple[IntArray, FloatArray]:
     order = np.lexsort((ids, d))  # nearest first, ties by index: deterministic
     if k is not None:
@@ -140,9 +149,7 @@ def adsb_reports(
     vel = np.asarray(vel_enu_mps, dtype=np.float64)
     if not cfg.enabled:
         return _empty_adsb()
-    ids, d = _in_range(pos, i, cfg)
-    keep = _keep(ids.size, cfg, rng)
-    ids, d = ids[keep], d[keep]
+    ids, d = _detected(pos, i, cfg, rng)
     k = ids.size
     return AdsbReports(
         ids,
@@ -196,9 +203,7 @@ def obstacle_relative(
     pos = np.asarray(pos_enu_m, dtype=np.float64)
     if not cfg.enabled:
         return _empty_detections()
-    ids, d = _in_range(pos, i, cfg)
-    keep = _keep(ids.size, cfg, rng)
-    ids, d = ids[keep], d[keep]
+    ids, d = _detected(pos, i, cfg, rng)
     return Detections(ids, pos[ids] - pos[i] + _noise((ids.size, 3), cfg.noise_m, rng), d)
 
 

@@ -14,26 +14,46 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from protocols.wire.mavlink_ids import Frame, Msg
 from sitl.firmware.autopilot import Autopilot
-from sitl.firmware.flavours import Msg
 from sitl.mavlink_io import PACKERS, Geodesy, VehicleLink
 from sitl.sensors import AdsbReports, Detections, enu_to_body_frd
 from sitl.swarm import Swarm
 
 # SYS_STATUS sensors: gyro, accel, mag, baro, GPS, rate/attitude/yaw/z/xy control, motors,
-# AHRS, battery (MAV_SYS_STATUS_SENSOR bits); PREARM_CHECK is set while arming is possible
-_SENSORS = 1 | 2 | 4 | 8 | 32 | 1024 | 2048 | 4096 | 8192 | 16384 | 32768 | 0x200000 | 0x2000000
-_PREARM = 0x10000000
-_AIRSPEED = 16
+# AHRS, battery; PREARM_CHECK is set while arming is possible
+_SENSORS = (
+    mav.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    | mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | mav.MAV_SYS_STATUS_SENSOR_3D_MAG
+    | mav.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+    | mav.MAV_SYS_STATUS_SENSOR_GPS
+    | mav.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+    | mav.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    | mav.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+    | mav.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+    | mav.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+    | mav.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    | mav.MAV_SYS_STATUS_AHRS
+    | mav.MAV_SYS_STATUS_SENSOR_BATTERY
+)
+_PREARM = mav.MAV_SYS_STATUS_PREARM_CHECK
+_AIRSPEED = mav.MAV_SYS_STATUS_SENSOR_DIFFERENTIAL_PRESSURE
 _INT16 = (-32768, 32767)
 ADSB_FLAGS = (
-    1 | 2 | 4 | 8 | 16 | 32 | 128
-)  # coords, altitude, heading, velocity, callsign, squawk, vvel
-ADSB_EMITTER_UAV = 14
-ADSB_ALT_GEOMETRIC = 1
-DISTANCE_SENSOR_UNKNOWN = 4
-FRAME_BODY_FRD = 12
+    mav.ADSB_FLAGS_VALID_COORDS
+    | mav.ADSB_FLAGS_VALID_ALTITUDE
+    | mav.ADSB_FLAGS_VALID_HEADING
+    | mav.ADSB_FLAGS_VALID_VELOCITY
+    | mav.ADSB_FLAGS_VALID_CALLSIGN
+    | mav.ADSB_FLAGS_VALID_SQUAWK
+    | mav.ADSB_FLAGS_VERTICAL_VELOCITY_VALID
+)
+ADSB_EMITTER_UAV = mav.ADSB_EMITTER_TYPE_UAV
+ADSB_ALT_GEOMETRIC = mav.ADSB_ALTITUDE_TYPE_GEOMETRIC
+DISTANCE_SENSOR_UNKNOWN = mav.MAV_DISTANCE_SENSOR_UNKNOWN
 
 
 def _i32(x: Any, scale: float = 1.0) -> list[int]:
@@ -401,7 +421,7 @@ class Telemetry:
                 float(range_m),
                 self.aps[j].sysid & 0xFFFF,
                 DISTANCE_SENSOR_UNKNOWN,
-                FRAME_BODY_FRD,
+                int(Frame.BODY_FRD),
             )
             out.append(link.frame_payload(Msg.OBSTACLE_DISTANCE_3D, packer.struct.pack(*wire)))
         return out

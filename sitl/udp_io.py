@@ -23,14 +23,10 @@ import socket
 from collections.abc import Callable
 from typing import Any
 
+from protocols.wire.endpoints import Endpoint, EndpointError
 from protocols.wire.faults import FaultConfig, FaultCounters, FaultModel, total
-from sitl.server import Endpoint, SitlError
 
 log = logging.getLogger(__name__)
-
-
-class EndpointError(SitlError):
-    """An endpoint that cannot be used (unresolvable host, port in use, ...)."""
 
 
 def resolve(host: str) -> str:
@@ -178,10 +174,24 @@ async def open_links(
         for i in range(n):
             port = endpoint.port_of(i)
             if endpoint.mode == "udpout":
-                link = UdpLink(i, "udpout", (address, port), on_data, faults, time_scale)
+                link = UdpLink(
+                    index=i,
+                    mode="udpout",
+                    peer=(address, port),
+                    on_data=on_data,
+                    faults=faults,
+                    time_scale=time_scale,
+                )
                 local = ("127.0.0.1" if loopback else "0.0.0.0", 0)
             else:
-                link = UdpLink(i, "udpin", None, on_data, faults, time_scale)
+                link = UdpLink(
+                    index=i,
+                    mode="udpin",
+                    peer=None,
+                    on_data=on_data,
+                    faults=faults,
+                    time_scale=time_scale,
+                )
                 local = (address, port)
             try:
                 transport, _ = await loop.create_datagram_endpoint(

@@ -1,8 +1,10 @@
 """The ``skylane`` command line.
 
-Subcommands are imported lazily (``COMMANDS``) so that ``skylane link check`` does not pay
-for importing Zenoh or matplotlib. Errors a user can cause become one clear line on stderr and
-exit status 2; ``--debug`` shows the traceback instead.
+Subcommands are imported lazily (``COMMANDS``, by name: no command module imports this one)
+so that ``skylane link check`` does not pay for importing Zenoh or matplotlib. Every error a
+user can cause (a :class:`protocols.errors.UserError`, an ``OSError`` naming a file or an
+address, a click usage error) becomes one clear line on stderr, or one line per problem of a
+rejected document, and exit status 2; ``--debug`` shows the traceback instead.
 """
 
 from __future__ import annotations
@@ -10,11 +12,10 @@ from __future__ import annotations
 import importlib
 import logging
 import sys
-from typing import Any
 
 import click
 
-from protocols.errors import LinkInfeasible, ProtocolRejected
+from protocols.errors import ProtocolRejected, UserError
 
 # name -> "module:attribute" of a click command or group
 COMMANDS: dict[str, str] = {
@@ -27,15 +28,6 @@ COMMANDS: dict[str, str] = {
     "demo": "skylane.commands.demo:demo",
     "protocol": "skylane.commands.protocol:protocol",
 }
-
-
-class UserError(click.ClickException):
-    """An error the user caused and can fix; printed as one line, exit status 2."""
-
-    exit_code = 2
-
-    def show(self, file: Any = None) -> None:
-        click.echo(f"skylane: {self.format_message()}", err=True)
 
 
 class LazyGroup(click.Group):
@@ -82,13 +74,16 @@ def main(argv: list[str] | None = None) -> int:
             raise
         exc.show()
         return exc.exit_code
-    except ProtocolRejected as exc:
+    except UserError as exc:
         if debug:
             raise
+        # a rejected document's lines begin with the file they are about (FILE: field:
+        # reason, as a compiler's); every other error is skylane's own line
+        prefix = "" if isinstance(exc, ProtocolRejected) else "skylane: "
         for line in exc.lines():
-            click.echo(line, err=True)
+            click.echo(prefix + line, err=True)
         return 2
-    except (LinkInfeasible, OSError) as exc:
+    except OSError as exc:
         if debug:
             raise
         click.echo(f"skylane: {exc}", err=True)

@@ -23,34 +23,18 @@ from dataclasses import dataclass, replace
 
 import pymap3d
 
-from onboard.autopilot.commands import (
-    HEADING_TYPE_COURSE_OVER_GROUND,
-    MAV_CMD_DO_SET_MODE,
-    MAV_CMD_GUIDED_CHANGE_ALTITUDE,
-    MAV_CMD_GUIDED_CHANGE_HEADING,
-    MAV_CMD_GUIDED_CHANGE_SPEED,
-    MAV_CMD_SET_MESSAGE_INTERVAL,
-    MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-    SPEED_TYPE_AIRSPEED,
-    TYPE_MASK_POS_VEL,
-    TYPE_MASK_VEL_ACCEL,
-    AttitudeTarget,
-    AutopilotCommand,
-    CommandInt,
-    CommandLong,
-    ParamSet,
-    PositionTargetGlobalInt,
-    PositionTargetLocalNed,
-)
+from onboard.autopilot import commands as cmd
+from onboard.autopilot.commands import AutopilotCommand, CommandInt, CommandLong
 from onboard.autopilot.modes import custom_mode, requested_mode
 from onboard.types import AutopilotKind, Guidance, ModeRequest, OwnTelemetry, SpeedEnvelope
+from protocols.wire.mavlink_ids import Cmd, HeadingType, ModeFlag, Msg, SpeedType
 
 #: (message id, rate Hz) requested with SET_MESSAGE_INTERVAL
 STREAMS = (
-    (33, 20.0),  # GLOBAL_POSITION_INT
-    (30, 10.0),  # ATTITUDE
-    (74, 10.0),  # VFR_HUD
-    (1, 1.0),  # SYS_STATUS
+    (Msg.GLOBAL_POSITION_INT, 20.0),
+    (Msg.ATTITUDE, 10.0),
+    (Msg.VFR_HUD, 10.0),
+    (Msg.SYS_STATUS, 1.0),
 )
 
 #: what PX4's onboard-mode link streams by default that the executor does not read: ~1600
@@ -59,19 +43,19 @@ STREAMS = (
 #: Python executors on a loaded 2-core host could not parse: their sockets overflowed and
 #: dropped HEARTBEATs (a false "HEARTBEAT lost" failsafe) and command ACKs
 PX4_UNUSED_STREAMS = (
-    105,  # HIGHRES_IMU
-    31,  # ATTITUDE_QUATERNION
-    32,  # LOCAL_POSITION_NED
-    331,  # ODOMETRY
-    141,  # ALTITUDE
-    132,  # DISTANCE_SENSOR
-    83,  # ATTITUDE_TARGET
-    85,  # POSITION_TARGET_LOCAL_NED
-    36,  # SERVO_OUTPUT_RAW
-    24,  # GPS_RAW_INT
-    230,  # ESTIMATOR_STATUS
-    245,  # EXTENDED_SYS_STATE
-    29,  # SCALED_PRESSURE
+    Msg.HIGHRES_IMU,
+    Msg.ATTITUDE_QUATERNION,
+    Msg.LOCAL_POSITION_NED,
+    Msg.ODOMETRY,
+    Msg.ALTITUDE,
+    Msg.DISTANCE_SENSOR,
+    Msg.ATTITUDE_TARGET,
+    Msg.POSITION_TARGET_LOCAL_NED,
+    Msg.SERVO_OUTPUT_RAW,
+    Msg.GPS_RAW_INT,
+    Msg.ESTIMATOR_STATUS,
+    Msg.EXTENDED_SYS_STATE,
+    Msg.SCALED_PRESSURE,
 )
 
 #: parameters holding the airspeed envelope, in order of preference (min, max)
@@ -153,8 +137,8 @@ class Adapter:
     def mode_command(self, request: ModeRequest) -> CommandLong:
         """MAV_CMD_DO_SET_MODE for an abstract request (custom mode of this autopilot)."""
         main, sub = custom_mode(self.kind, requested_mode(self.kind, request))
-        flag = float(MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
-        return CommandLong(MAV_CMD_DO_SET_MODE, (flag, float(main), float(sub), 0.0, 0.0, 0.0, 0.0))
+        flag = float(ModeFlag.CUSTOM_MODE_ENABLED)
+        return CommandLong(Cmd.DO_SET_MODE, (flag, float(main), float(sub), 0.0, 0.0, 0.0, 0.0))
 
     def wind(
         self, guidance: Guidance, telemetry: OwnTelemetry | None, memo: AdapterMemo
@@ -220,8 +204,8 @@ class Adapter:
             memo = self.wind(guidance, telemetry, memo)
             return self._arduplane(guidance, telemetry, memo), memo
         if self.kind is AutopilotKind.ARDUCOPTER:
-            target = PositionTargetLocalNed(
-                TYPE_MASK_VEL_ACCEL, guidance.vel_ned_mps, guidance.accel_ned_mps2
+            target = cmd.PositionTargetLocalNed(
+                cmd.TYPE_MASK_VEL_ACCEL, guidance.vel_ned_mps, guidance.accel_ned_mps2
             )
             return (target,), memo
         if self.kind is AutopilotKind.PX4_MC:
@@ -237,8 +221,8 @@ class Adapter:
         lat_accel = max(g.speed_mps * abs(g.turn_rate_rps), self.min_lat_accel_mps2)
         return (
             CommandInt(
-                MAV_CMD_GUIDED_CHANGE_SPEED,
-                param1=SPEED_TYPE_AIRSPEED,
+                Cmd.GUIDED_CHANGE_SPEED,
+                param1=SpeedType.AIRSPEED,
                 param2=self.airspeed_target(g, telemetry, memo),
             ),
             # param3 0: the fastest rate. ArduPlane clamps its altitude demand, every loop, to
@@ -247,21 +231,21 @@ class Adapter:
             # real ArduPlane porpoised +-3 m/s vertically and its ground speed swung +-2 m/s
             # (measured). The guidance already limits the altitude 1 s ahead to the climb and
             # sink limits, and TECS to TECS_CLMB_MAX / TECS_SINK_MAX.
-            CommandInt(MAV_CMD_GUIDED_CHANGE_ALTITUDE, param3=0.0, z=g.alt_m),
+            CommandInt(Cmd.GUIDED_CHANGE_ALTITUDE, param3=0.0, z=g.alt_m),
             CommandInt(
-                MAV_CMD_GUIDED_CHANGE_HEADING,
-                param1=HEADING_TYPE_COURSE_OVER_GROUND,
+                Cmd.GUIDED_CHANGE_HEADING,
+                param1=HeadingType.COURSE_OVER_GROUND,
                 param2=heading,
                 param3=lat_accel,
             ),
         )
 
-    def _px4_multicopter(self, g: Guidance) -> PositionTargetLocalNed:
+    def _px4_multicopter(self, g: Guidance) -> cmd.PositionTargetLocalNed:
         """Velocity + acceleration, the horizontal acceleration plus the drag feed-forward."""
         (vn, ve, _), (an, ae, ad) = g.vel_ned_mps, g.accel_ned_mps2
         k = self.px4_mc_drag_ff_per_s
-        return PositionTargetLocalNed(
-            TYPE_MASK_VEL_ACCEL, g.vel_ned_mps, (an + k * vn, ae + k * ve, ad)
+        return cmd.PositionTargetLocalNed(
+            cmd.TYPE_MASK_VEL_ACCEL, g.vel_ned_mps, (an + k * vn, ae + k * ve, ad)
         )
 
     def _px4_fixed_wing(
@@ -272,8 +256,8 @@ class Adapter:
         east, north = distance * math.sin(course), distance * math.cos(course)
         lat, lon, _ = pymap3d.enu2geodetic(east, north, 0.0, g.lat_deg, g.lon_deg, 0.0)
         alt = g.alt_m + g.climb_mps * (distance / max(g.speed_mps, 1.0) - g.lead_s)
-        carrot = PositionTargetGlobalInt(
-            TYPE_MASK_POS_VEL,
+        carrot = cmd.PositionTargetGlobalInt(
+            cmd.TYPE_MASK_POS_VEL,
             lat_int=round(float(lat) * 1e7),
             lon_int=round(float(lon) * 1e7),
             alt_m=alt,
@@ -285,18 +269,18 @@ class Adapter:
         due = g.t_s - memo.trim_t_s >= self.trim_interval_s
         changed = memo.trim_mps is None or abs(trim - memo.trim_mps) >= self.trim_step_mps
         if due and changed:
-            commands.append(ParamSet("FW_AIRSPD_TRIM", trim))
+            commands.append(cmd.ParamSet("FW_AIRSPD_TRIM", trim))
             memo = replace(memo, trim_mps=trim, trim_t_s=g.t_s)
         return tuple(commands), memo
 
-    def _px4_fixed_wing_hold(self, g: Guidance) -> AttitudeTarget:
+    def _px4_fixed_wing_hold(self, g: Guidance) -> cmd.AttitudeTarget:
         """Wings level at ``hold_pitch_deg``, yaw on the commanded course, ``hold_thrust``."""
         half_pitch = math.radians(self.hold_pitch_deg) / 2.0
         half_yaw = math.radians(g.course_deg) / 2.0
         # ZYX Euler (roll 0, pitch, yaw) to a quaternion (w, x, y, z)
         cp, sp, cy, sy = (math.cos(half_pitch), math.sin(half_pitch), math.cos(half_yaw),
                           math.sin(half_yaw))  # fmt: skip
-        return AttitudeTarget((cp * cy, -sp * sy, sp * cy, cp * sy), self.hold_thrust)
+        return cmd.AttitudeTarget((cp * cy, -sp * sy, sp * cy, cp * sy), self.hold_thrust)
 
 
 def _finite_guidance(g: Guidance) -> bool:
@@ -318,18 +302,23 @@ def envelope_from_params(kind: AutopilotKind, params: Mapping[str, float]) -> Sp
     return None
 
 
+def envelope_param_names(kind: AutopilotKind) -> list[str]:
+    """Every parameter name that may hold ``kind``'s airspeed envelope (none for copters)."""
+    return [n for pair in ENVELOPE_PARAMS[kind] for n in pair]
+
+
 def stream_requests(kind: AutopilotKind | None = None) -> tuple[CommandLong, ...]:
     """SET_MESSAGE_INTERVAL commands for the telemetry the executor needs; on PX4 also the
     ones that turn off (interval -1) what its onboard link streams that the executor never
     reads (:data:`PX4_UNUSED_STREAMS`)."""
     wanted = tuple(
-        CommandLong(MAV_CMD_SET_MESSAGE_INTERVAL, (float(msg), 1e6 / hz, 0, 0, 0, 0, 0))
+        CommandLong(Cmd.SET_MESSAGE_INTERVAL, (float(msg), 1e6 / hz, 0, 0, 0, 0, 0))
         for msg, hz in STREAMS
     )
     if kind not in (AutopilotKind.PX4_MC, AutopilotKind.PX4_FW):
         return wanted
     off = tuple(
-        CommandLong(MAV_CMD_SET_MESSAGE_INTERVAL, (float(msg), -1.0, 0, 0, 0, 0, 0))
+        CommandLong(Cmd.SET_MESSAGE_INTERVAL, (float(msg), -1.0, 0, 0, 0, 0, 0))
         for msg in PX4_UNUSED_STREAMS
     )
     return wanted + off

@@ -1,5 +1,5 @@
 """Typed MAVLink commands the autopilot adapters produce (``onboard.autopilot.adapters``), and
-their numbers.
+the setpoint type masks they use (bits from :mod:`protocols.wire.mavlink_ids`).
 
 Pure data: ``mavlink_io`` packs each dataclass into its message (design.md §5).
 """
@@ -8,41 +8,31 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-MAV_CMD_DO_SET_MODE = 176
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
-MAV_CMD_REQUEST_MESSAGE = 512
-MAV_CMD_GUIDED_CHANGE_SPEED = 43000
-MAV_CMD_GUIDED_CHANGE_ALTITUDE = 43001
-MAV_CMD_GUIDED_CHANGE_HEADING = 43002
-MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
-MAV_FRAME_GLOBAL = 0
-MAV_FRAME_LOCAL_NED = 1
-MAV_FRAME_GLOBAL_INT = 5
-SPEED_TYPE_AIRSPEED = 0
-HEADING_TYPE_COURSE_OVER_GROUND = 0
-MAV_PARAM_TYPE_REAL32 = 9
+from protocols.wire.mavlink_ids import AttitudeTargetTypemask as AttMask
+from protocols.wire.mavlink_ids import Cmd, Frame, ParamType
+from protocols.wire.mavlink_ids import PositionTargetTypemask as PosMask
 
-# POSITION_TARGET_TYPEMASK bits
-IGNORE_POSITION = 1 | 2 | 4
-IGNORE_VELOCITY = 8 | 16 | 32
-IGNORE_ACCEL = 64 | 128 | 256
-FORCE_SET = 512
-IGNORE_YAW = 1024
-IGNORE_YAW_RATE = 2048
-#: velocity + acceleration, no position, no yaw (ArduCopter, PX4 multicopter)
-TYPE_MASK_VEL_ACCEL = IGNORE_POSITION | IGNORE_YAW | IGNORE_YAW_RATE  # 3079
+IGNORE_POSITION = PosMask.X_IGNORE | PosMask.Y_IGNORE | PosMask.Z_IGNORE
+IGNORE_VELOCITY = PosMask.VX_IGNORE | PosMask.VY_IGNORE | PosMask.VZ_IGNORE
+IGNORE_ACCEL = PosMask.AX_IGNORE | PosMask.AY_IGNORE | PosMask.AZ_IGNORE
+IGNORE_YAW = PosMask.YAW_IGNORE | PosMask.YAW_RATE_IGNORE
+#: velocity + acceleration, no position, no yaw (ArduCopter, PX4 multicopter); never
+#: FORCE_SET (its bit would make the acceleration a force)
+TYPE_MASK_VEL_ACCEL = IGNORE_POSITION | IGNORE_YAW  # 3079
 #: position + velocity, no acceleration, no yaw (PX4 fixed-wing carrot)
-TYPE_MASK_POS_VEL = IGNORE_ACCEL | IGNORE_YAW | IGNORE_YAW_RATE  # 3520
-#: ATTITUDE_TARGET_TYPEMASK: body roll, pitch and yaw rates ignored (attitude + thrust)
-ATTITUDE_IGNORE_BODY_RATES = 1 | 2 | 4
+TYPE_MASK_POS_VEL = IGNORE_ACCEL | IGNORE_YAW  # 3520
+#: SET_ATTITUDE_TARGET: body roll, pitch and yaw rates ignored (attitude + thrust)
+ATTITUDE_IGNORE_BODY_RATES = (
+    AttMask.BODY_ROLL_RATE_IGNORE | AttMask.BODY_PITCH_RATE_IGNORE | AttMask.BODY_YAW_RATE_IGNORE
+)
 
 #: commands the executor issues and whose COMMAND_ACK it must check
 EXECUTOR_COMMANDS = frozenset(
     {
-        MAV_CMD_DO_SET_MODE,
-        MAV_CMD_GUIDED_CHANGE_SPEED,
-        MAV_CMD_GUIDED_CHANGE_ALTITUDE,
-        MAV_CMD_GUIDED_CHANGE_HEADING,
+        Cmd.DO_SET_MODE,
+        Cmd.GUIDED_CHANGE_SPEED,
+        Cmd.GUIDED_CHANGE_ALTITUDE,
+        Cmd.GUIDED_CHANGE_HEADING,
     }
 )
 
@@ -50,7 +40,7 @@ EXECUTOR_COMMANDS = frozenset(
 @dataclass(frozen=True)
 class CommandInt:
     command: int
-    frame: int = MAV_FRAME_GLOBAL
+    frame: int = Frame.GLOBAL
     param1: float = 0.0
     param2: float = 0.0
     param3: float = 0.0
@@ -72,7 +62,7 @@ class PositionTargetLocalNed:
     vel_ned_mps: tuple[float, float, float]
     accel_ned_mps2: tuple[float, float, float] = (0.0, 0.0, 0.0)
     pos_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    frame: int = MAV_FRAME_LOCAL_NED
+    frame: int = Frame.LOCAL_NED
     yaw_rad: float = 0.0
     yaw_rate_rps: float = 0.0
 
@@ -85,7 +75,7 @@ class PositionTargetGlobalInt:
     alt_m: float  # AMSL with MAV_FRAME_GLOBAL_INT
     vel_ned_mps: tuple[float, float, float]
     accel_ned_mps2: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    frame: int = MAV_FRAME_GLOBAL_INT
+    frame: int = Frame.GLOBAL_INT
     yaw_rad: float = 0.0
     yaw_rate_rps: float = 0.0
 
@@ -94,7 +84,7 @@ class PositionTargetGlobalInt:
 class ParamSet:
     name: str
     value: float
-    param_type: int = MAV_PARAM_TYPE_REAL32
+    param_type: int = ParamType.REAL32
 
 
 @dataclass(frozen=True)

@@ -1,11 +1,13 @@
 """MAVLink 2 at the edge: one asyncio link to the autopilot, telemetry in, typed commands out.
 
-Endpoints in MAVSDK URL form: ``udpin://HOST:PORT`` (listen; answer whoever talks),
-``udpout://HOST:PORT`` (send there from an ephemeral port), ``serial:///dev/ttyAMA0:921600``
-(a tty through termios, no pyserial needed). Companion-computer manners: HEARTBEAT every
-second as MAV_TYPE_ONBOARD_CONTROLLER from MAV_COMP_ID_ONBOARD_COMPUTER (191), commands
-addressed to the autopilot's sysid/compid learnt from its HEARTBEAT, streams asked for with
-SET_MESSAGE_INTERVAL. Garbage on the wire is counted and dropped, never raised.
+Endpoints are MAVSDK URLs parsed by :func:`protocols.wire.endpoints.parse_endpoint`
+(``udpin://HOST:PORT`` listens and answers whoever talks, ``udpout://HOST:PORT`` sends there
+from an ephemeral port, ``serial:///dev/ttyAMA0:921600`` opens a tty through termios, no
+pyserial needed). Companion-computer manners: HEARTBEAT every second as
+MAV_TYPE_ONBOARD_CONTROLLER from MAV_COMP_ID_ONBOARD_COMPUTER (191), commands addressed to the
+autopilot's sysid/compid learnt from its HEARTBEAT, streams asked for with
+SET_MESSAGE_INTERVAL. Garbage on the wire is counted and dropped, never raised; decoding is
+:mod:`onboard.autopilot.telemetry`'s. Every time read goes through the injected clocks.
 """
 
 from __future__ import annotations
@@ -13,36 +15,17 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-import math
 import os
-import re
-import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from onboard.autopilot.commands import (
-    AttitudeTarget,
-    AutopilotCommand,
-    CommandInt,
-    CommandLong,
-    ParamSet,
-    PositionTargetGlobalInt,
-    PositionTargetLocalNed,
-)
-from onboard.autopilot.modes import detect, mode_name
-from onboard.clock import AutopilotClock
-from onboard.types import (
-    AIRSPEED_RANGE_MPS,
-    AutopilotKind,
-    AutopilotStatus,
-    CommandAck,
-    ImpossibleValue,
-    NeighbourObservation,
-    OwnTelemetry,
-)
+from onboard.autopilot import commands as cmds
+from onboard.autopilot.telemetry import TelemetryDecoder, TelemetryStore, is_autopilot_heartbeat
+from onboard.clock import AutopilotClock, monotonic_s, unix_s
+from onboard.types import AutopilotKind, AutopilotStatus
+from protocols.wire.endpoints import Endpoint, EndpointError
 from protocols.wire.mavlink_signing import (
     MavlinkSigner,
     Verdict,
@@ -53,248 +36,12 @@ from protocols.wire.mavlink_signing import (
 log = logging.getLogger("skylane.onboard.mavlink")
 
 COMP_ID_ONBOARD = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
-MAV_FRAME_BODY_FRD = 12
-MAV_FRAME_LOCAL_NED = 1
-ADSB_MAX_TSLC_S = 2
-_NOT_AUTOPILOT_TYPES = {mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER}
-#: autopilot messages carrying its time_boot_ms (drive the --clock autopilot estimator)
-_TIMED = frozenset({"GLOBAL_POSITION_INT", "ATTITUDE", "SYSTEM_TIME"})
-#: a position this much older than the one held is a reboot of the autopilot, not reordering
-REBOOT_MS = 5000
 
 
-class EndpointError(OSError):
-    """A MAVLink endpoint that cannot be parsed or opened (one clear line, exit 2)."""
-
-
-@dataclass(frozen=True)
-class Endpoint:
-    kind: str  # "udpin" | "udpout" | "serial"
-    host: str = ""
-    port: int = 0
-    device: str = ""
-    baud: int = 0
-
-    def __str__(self) -> str:
-        if self.kind == "serial":
-            return f"serial://{self.device}:{self.baud}"
-        return f"{self.kind}://{self.host}:{self.port}"
-
-
-_UDP = re.compile(r"^(udpin|udpout)://(\[[^\]]*\]|[^:/]*):(\d+)$")
-_SERIAL = re.compile(r"^serial://(/[^:]+)(?::(\d+))?$")
-
-
-def parse_endpoint(url: str) -> Endpoint:
-    """Parse a MAVSDK-style URL; raises EndpointError naming what is wrong."""
-    m = _UDP.match(url)
-    if m:
-        host = m.group(2).strip("[]") or "0.0.0.0"
-        port = int(m.group(3))
-        if not 0 < port < 65536:
-            raise EndpointError(f"MAVLink endpoint {url!r}: port {port} out of range")
-        if m.group(1) == "udpout" and host == "0.0.0.0":
-            raise EndpointError(f"MAVLink endpoint {url!r}: udpout needs a host to send to")
-        return Endpoint(m.group(1), host=host, port=port)
-    m = _SERIAL.match(url)
-    if m:
-        return Endpoint("serial", device=m.group(1), baud=int(m.group(2) or 57600))
-    raise EndpointError(
-        f"MAVLink endpoint {url!r} is not udpin://HOST:PORT, udpout://HOST:PORT "
-        "or serial:///dev/DEVICE:BAUD"
-    )
-
-
-@dataclass
-class TelemetryStore:
-    """Latest telemetry and what arrived since the last drain; written by the decoder only."""
-
-    telemetry: OwnTelemetry | None = None
-    status: AutopilotStatus | None = None
-    kind: AutopilotKind | None = None
-    target: tuple[int, int] | None = None  # autopilot (sysid, compid)
-    params: dict[str, float] = field(default_factory=dict)
-    neighbours: list[NeighbourObservation] = field(default_factory=list)
-    acks: list[CommandAck] = field(default_factory=list)
-    attitude_rad: tuple[float, float, float] | None = None  # roll, pitch, yaw
-    airspeed_mps: float | None = None
-    position_perf_s: float = 0.0  # perf_counter at the last GLOBAL_POSITION_INT (latency)
-    position_count: int = 0
-    stale_positions: int = 0  # GLOBAL_POSITION_INT older than the one held (dropped)
-    bad_frames: int = 0
-
-    def drain(self) -> tuple[list[NeighbourObservation], list[CommandAck]]:
-        neighbours, acks = self.neighbours, self.acks
-        self.neighbours, self.acks = [], []
-        return neighbours, acks
-
-
-class TelemetryDecoder:
-    """Turns pymavlink messages into the typed :class:`TelemetryStore` (testable without I/O)."""
-
-    def __init__(
-        self,
-        store: TelemetryStore,
-        clock: Callable[[], float],
-        *,
-        kind_override: AutopilotKind | None = None,
-        on_position: Callable[[], None] | None = None,
-        autopilot_clock: AutopilotClock | None = None,
-        wall: Callable[[], float] = time.monotonic,
-    ) -> None:
-        self.store = store
-        self.clock = clock
-        # --clock autopilot: messages that carry time_boot_ms drive it, and own telemetry is
-        # stamped with the autopilot's time of the sample (onboard/clock.py)
-        self.autopilot_clock = autopilot_clock
-        self.wall = wall
-        self.kind_override = kind_override
-        self.on_position = on_position
-        self._position_boot_ms: int | None = None  # time_boot_ms of the position we hold
-
-    def handle(self, msg: Any) -> None:
-        try:
-            self._handle(msg)
-        except (AttributeError, TypeError, ValueError, OverflowError) as exc:
-            self.store.bad_frames += 1
-            log.debug("dropped %s: %s", type(msg).__name__, exc)
-
-    def _from_autopilot(self, msg: Any) -> bool:
-        target = self.store.target
-        return target is not None and msg.get_srcSystem() == target[0]
-
-    def _handle(self, msg: Any) -> None:
-        name = msg.get_type()
-        now = self.clock()
-        s = self.store
-        if name == "BAD_DATA":
-            s.bad_frames += 1
-            return
-        if name == "HEARTBEAT":
-            if msg.type in _NOT_AUTOPILOT_TYPES or msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
-                return
-            if s.target is None:
-                s.target = (msg.get_srcSystem(), msg.get_srcComponent())
-                log.info("autopilot at sysid %d compid %d", *s.target)
-            if (msg.get_srcSystem(), msg.get_srcComponent()) != s.target:
-                return
-            detected = detect(msg.autopilot, msg.type)
-            s.kind = self.kind_override or detected
-            armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
-            mode = mode_name(s.kind, msg.custom_mode) if s.kind else f"MODE({msg.custom_mode})"
-            s.status = AutopilotStatus(now, mode, armed, s.kind)
-            return
-        if not self._from_autopilot(msg):
-            return
-        sample_s = now
-        if self.autopilot_clock is not None and name in _TIMED:
-            sample_s = self.autopilot_clock.observe(msg.time_boot_ms / 1000.0, self.wall())
-        if name == "GLOBAL_POSITION_INT":
-            hdg = None if msg.hdg == 65535 else msg.hdg / 100.0
-            telemetry = OwnTelemetry(  # an impossible value raises here: a bad frame
-                t_s=sample_s,
-                lat_deg=msg.lat * 1e-7,
-                lon_deg=msg.lon * 1e-7,
-                alt_m=msg.alt * 1e-3,
-                vel_ned_mps=(msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01),
-                airspeed_mps=s.airspeed_mps,
-                heading_deg=hdg,
-            )
-            # a duplicated or overtaken sample (a lossy radio, reordering) is older than the
-            # one we hold: keep the newer. A boot time far back is a reboot, taken as new;
-            # an autopilot that leaves time_boot_ms 0 is not ordered at all.
-            boot_ms = int(msg.time_boot_ms)
-            last_ms = self._position_boot_ms
-            if boot_ms > 0 and last_ms is not None and last_ms - REBOOT_MS < boot_ms <= last_ms:
-                s.stale_positions += 1
-                return
-            self._position_boot_ms = boot_ms
-            s.telemetry = telemetry
-            s.position_perf_s = time.perf_counter()
-            s.position_count += 1
-            if self.on_position is not None:
-                self.on_position()
-        elif name == "VFR_HUD":
-            airspeed = float(msg.airspeed)  # NaN, negative or supersonic: unknown, counted
-            lo, hi = AIRSPEED_RANGE_MPS
-            s.airspeed_mps = airspeed if lo <= airspeed <= hi else None
-            if s.airspeed_mps is None:
-                raise ImpossibleValue(f"VFR_HUD airspeed {airspeed} m/s")
-        elif name == "ATTITUDE":
-            attitude = (float(msg.roll), float(msg.pitch), float(msg.yaw))
-            if not all(math.isfinite(v) for v in attitude):  # would rotate obstacles to NaN
-                raise ImpossibleValue(f"ATTITUDE {attitude}")
-            s.attitude_rad = attitude
-        elif name == "COMMAND_ACK":
-            s.acks.append(CommandAck(now, int(msg.command), int(msg.result)))
-        elif name == "PARAM_VALUE":
-            pid = msg.param_id
-            pid = pid.decode("ascii", "replace") if isinstance(pid, bytes) else str(pid)
-            s.params[pid.rstrip("\x00")] = float(msg.param_value)
-        elif name == "ADSB_VEHICLE":
-            self._adsb(msg, now)
-        elif name == "OBSTACLE_DISTANCE_3D":
-            self._obstacle(msg, now)
-
-    def _adsb(self, msg: Any, now: float) -> None:
-        valid = mavlink.ADSB_FLAGS_VALID_COORDS | mavlink.ADSB_FLAGS_VALID_ALTITUDE
-        if msg.flags & valid != valid or msg.tslc > ADSB_MAX_TSLC_S:
-            return
-        vel = None
-        if msg.flags & mavlink.ADSB_FLAGS_VALID_VELOCITY and msg.flags & (
-            mavlink.ADSB_FLAGS_VALID_HEADING
-        ):
-            hdg = math.radians(msg.heading / 100.0)
-            h = msg.hor_velocity / 100.0
-            vel = (h * math.cos(hdg), h * math.sin(hdg), -msg.ver_velocity / 100.0)
-        self.store.neighbours.append(
-            NeighbourObservation(
-                "adsb",
-                f"{msg.ICAO_address:06X}",
-                # tslc is whole seconds (1 for a fresh report): the position is taken as of
-                # its arrival, and a report older than ADSB_MAX_TSLC_S is dropped above
-                now,
-                lat_deg=msg.lat * 1e-7,
-                lon_deg=msg.lon * 1e-7,
-                alt_m=msg.altitude * 1e-3,
-                vel_ned_mps=vel,
-            )
-        )
-
-    def _obstacle(self, msg: Any, now: float) -> None:
-        x, y, z = float(msg.x), float(msg.y), float(msg.z)
-        if not all(math.isfinite(v) for v in (x, y, z)):
-            return
-        if msg.frame == MAV_FRAME_BODY_FRD:
-            if self.store.attitude_rad is None:
-                return
-            x, y, z = _body_to_ned((x, y, z), self.store.attitude_rad)
-        elif msg.frame != MAV_FRAME_LOCAL_NED:
-            return
-        oid = "unknown" if msg.obstacle_id == 65535 else str(msg.obstacle_id)
-        self.store.neighbours.append(
-            NeighbourObservation("obstacle", oid, now, rel_ned_m=(x, y, z))
-        )
-
-
-def _body_to_ned(
-    v: tuple[float, float, float], attitude: tuple[float, float, float]
-) -> tuple[float, float, float]:
-    """FRD body vector to NED with the ZYX Euler angles (roll, pitch, yaw) of ATTITUDE."""
-    roll, pitch, yaw = attitude
-    cr, sr, cp, sp, cy, sy = (
-        math.cos(roll),
-        math.sin(roll),
-        math.cos(pitch),
-        math.sin(pitch),
-        math.cos(yaw),
-        math.sin(yaw),
-    )
-    x, y, z = v
-    n = cp * cy * x + (sr * sp * cy - cr * sy) * y + (cr * sp * cy + sr * sy) * z
-    e = cp * sy * x + (sr * sp * sy + cr * cy) * y + (cr * sp * sy - sr * cy) * z
-    d = -sp * x + sr * cp * y + cr * cp * z
-    return n, e, d
+class MavlinkUnavailable(EndpointError, OSError):
+    """The MAVLink endpoint cannot be opened, or no (correctly signed) autopilot answers on
+    it: one line, exit 2 (a :class:`~protocols.errors.UserError`, and an ``OSError`` as the
+    connection failure it is)."""
 
 
 class _Datagram(asyncio.DatagramProtocol):
@@ -311,27 +58,40 @@ class _Datagram(asyncio.DatagramProtocol):
 
 
 class MavlinkLink:
-    """One MAVLink 2 connection to one autopilot (a context manager: ``async with``)."""
+    """One MAVLink 2 connection to one autopilot (a context manager: ``async with``), or,
+    with ``sink``, one whose frames go to memory (a lockstep run feeds it with :meth:`feed`)."""
 
     def __init__(
         self,
         endpoint: Endpoint,
         *,
-        clock: Callable[[], float] = time.time,
+        clock: Callable[[], float] = unix_s,
         kind_override: AutopilotKind | None = None,
         source_system: int | None = None,
         autopilot_clock: AutopilotClock | None = None,
         mavlink_key: bytes | None = None,
+        wall: Callable[[], float] = monotonic_s,
+        unix: Callable[[], float] = unix_s,
+        sink: Callable[[bytes], None] | None = None,
     ) -> None:
         self.endpoint = endpoint
+        # sink: every frame goes there instead of to a socket (a lockstep run: the link is
+        # not entered, and what the autopilot sends comes in through feed())
+        self._sink = sink
         self.store = TelemetryStore()
         self.position_event = asyncio.Event()
+        # wall: timeouts, the boot time of our setpoints, arrival stamps; unix: the signing
+        # timestamps (MAVLink counts them from 2015 in real time, whatever the executor's clock)
+        self.wall = wall
+        self.unix = unix
+        self._t0_wall_s = wall()
         self.decoder = TelemetryDecoder(
             self.store,
             clock,
             kind_override=kind_override,
             on_position=self.position_event.set,
             autopilot_clock=autopilot_clock,
+            wall=wall,
         )
         self.mav = mavlink.MAVLink(self, srcSystem=source_system or 1, srcComponent=COMP_ID_ONBOARD)
         self.mav.robust_parsing = True
@@ -347,7 +107,7 @@ class MavlinkLink:
         self.rejected_heartbeat_src: tuple[int, int] | None = None
         self.setup_signing_sent = False
         if mavlink_key is not None:
-            now_ts = timestamp_of_unix(time.time())
+            now_ts = timestamp_of_unix(unix())
             self.guard = MavlinkSigner(mavlink_key, 0, now_ts)
             signing = self.mav.signing
             signing.secret_key = mavlink_key
@@ -359,7 +119,9 @@ class MavlinkLink:
 
     # pymavlink writes packed frames here (MAVLink(file=self)); seq numbers handled by it
     def write(self, buf: bytes) -> None:
-        if self._transport is not None:
+        if self._sink is not None:
+            self._sink(bytes(buf))
+        elif self._transport is not None:
             if self.endpoint.kind == "udpout":
                 self._transport.sendto(buf)
             elif self.peer is not None:
@@ -401,14 +163,10 @@ class MavlinkLink:
         assert self.guard is not None
         if msg.get_type() == "BAD_DATA":
             return True
-        verdict = self.guard.check(bytes(msg.get_msgbuf()), timestamp_of_unix(time.time()))
+        verdict = self.guard.check(bytes(msg.get_msgbuf()), timestamp_of_unix(self.unix()))
         if verdict.accepted:
             return True
-        if (
-            msg.get_type() == "HEARTBEAT"
-            and msg.type not in _NOT_AUTOPILOT_TYPES
-            and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID
-        ):
+        if msg.get_type() == "HEARTBEAT" and is_autopilot_heartbeat(msg):
             self.rejected_heartbeats[verdict] = self.rejected_heartbeats.get(verdict, 0) + 1
             self.rejected_heartbeat_src = (msg.get_srcSystem(), msg.get_srcComponent())
         if self.guard.rejected_total in (1, 10, 100) or self.guard.rejected_total % 1000 == 0:
@@ -429,7 +187,7 @@ class MavlinkLink:
         assert self.guard is not None
         signing = self.mav.signing
         signing.timestamp = max(
-            signing.timestamp, self.guard.timestamp, timestamp_of_unix(time.time())
+            signing.timestamp, self.guard.timestamp, timestamp_of_unix(self.unix())
         )
 
     async def __aenter__(self) -> MavlinkLink:
@@ -448,7 +206,7 @@ class MavlinkLink:
                 self._fd = _open_serial(ep.device, ep.baud)
                 loop.add_reader(self._fd, self._read_serial)
         except OSError as exc:
-            raise EndpointError(
+            raise MavlinkUnavailable(
                 f"cannot open MAVLink endpoint {ep}: {exc.strerror or exc}"
             ) from None
         return self
@@ -496,32 +254,36 @@ class MavlinkLink:
         ts, tc = self.store.target or (1, 1)
         self.mav.send(self.mav.param_request_read_encode(ts, tc, name.encode(), -1))
 
-    def send_command(self, cmd: AutopilotCommand) -> None:
+    def _boot_ms(self) -> int:
+        """Our time_boot_ms: milliseconds of the wall clock since this link was made."""
+        return int((self.wall() - self._t0_wall_s) * 1000) & 0xFFFFFFFF
+
+    def send_command(self, cmd: cmds.AutopilotCommand) -> None:
         """Pack one typed command addressed to the autopilot."""
         ts, tc = self.store.target or (1, 1)
         m = self.mav
-        if isinstance(cmd, CommandInt):
+        if isinstance(cmd, cmds.CommandInt):
             msg = m.command_int_encode(
                 ts, tc, cmd.frame, cmd.command, 0, 0, cmd.param1, cmd.param2, cmd.param3,
                 cmd.param4, cmd.x, cmd.y, cmd.z,
             )  # fmt: skip
-        elif isinstance(cmd, CommandLong):
+        elif isinstance(cmd, cmds.CommandLong):
             msg = m.command_long_encode(ts, tc, cmd.command, 0, *cmd.params)
-        elif isinstance(cmd, PositionTargetLocalNed):
+        elif isinstance(cmd, cmds.PositionTargetLocalNed):
             msg = m.set_position_target_local_ned_encode(
-                _boot_ms(), ts, tc, cmd.frame, cmd.type_mask, *cmd.pos_ned_m, *cmd.vel_ned_mps,
+                self._boot_ms(), ts, tc, cmd.frame, cmd.type_mask, *cmd.pos_ned_m, *cmd.vel_ned_mps,
                 *cmd.accel_ned_mps2, cmd.yaw_rad, cmd.yaw_rate_rps,
             )  # fmt: skip
-        elif isinstance(cmd, PositionTargetGlobalInt):
+        elif isinstance(cmd, cmds.PositionTargetGlobalInt):
             msg = m.set_position_target_global_int_encode(
-                _boot_ms(), ts, tc, cmd.frame, cmd.type_mask, cmd.lat_int, cmd.lon_int,
+                self._boot_ms(), ts, tc, cmd.frame, cmd.type_mask, cmd.lat_int, cmd.lon_int,
                 cmd.alt_m, *cmd.vel_ned_mps, *cmd.accel_ned_mps2, cmd.yaw_rad, cmd.yaw_rate_rps,
             )  # fmt: skip
-        elif isinstance(cmd, ParamSet):
+        elif isinstance(cmd, cmds.ParamSet):
             msg = m.param_set_encode(ts, tc, cmd.name.encode(), cmd.value, cmd.param_type)
-        elif isinstance(cmd, AttitudeTarget):
+        elif isinstance(cmd, cmds.AttitudeTarget):
             msg = m.set_attitude_target_encode(
-                _boot_ms(), ts, tc, cmd.type_mask, list(cmd.q_wxyz), 0.0, 0.0, 0.0, cmd.thrust
+                self._boot_ms(), ts, tc, cmd.type_mask, list(cmd.q_wxyz), 0.0, 0.0, 0.0, cmd.thrust
             )
         else:  # pragma: no cover - exhaustive over AutopilotCommand
             raise TypeError(f"not an autopilot command: {cmd!r}")
@@ -529,10 +291,10 @@ class MavlinkLink:
 
     async def wait_heartbeat(self, timeout_s: float) -> AutopilotStatus:
         """Wait for the autopilot's first HEARTBEAT (sending ours meanwhile)."""
-        deadline = time.monotonic() + timeout_s
+        deadline = self.wall() + timeout_s
         while self.store.status is None:
-            if time.monotonic() > deadline:
-                raise EndpointError(self._no_heartbeat(timeout_s))
+            if self.wall() > deadline:
+                raise MavlinkUnavailable(self._no_heartbeat(timeout_s))
             self.send_heartbeat()
             await asyncio.sleep(0.1)
         return self.store.status
@@ -573,10 +335,10 @@ class MavlinkLink:
         (ArduPilot except on its USB channel 0). Sent three times (UDP may drop one).
         """
         assert self.guard is not None, "setup_signing needs a key"
-        deadline = time.monotonic() + timeout_s
+        deadline = self.wall() + timeout_s
         while self.store.target is None and self.rejected_heartbeat_src is None:
-            if time.monotonic() > deadline:
-                raise EndpointError(self._no_heartbeat(timeout_s))
+            if self.wall() > deadline:
+                raise MavlinkUnavailable(self._no_heartbeat(timeout_s))
             self.send_heartbeat()
             await asyncio.sleep(0.1)
         ts, tc = self.store.target or self.rejected_heartbeat_src or (1, 1)
@@ -591,19 +353,12 @@ class MavlinkLink:
         log.info("SETUP_SIGNING sent to sysid %d compid %d", ts, tc)
 
 
-_T0 = time.monotonic()
-
-
-def _boot_ms() -> int:
-    return int((time.monotonic() - _T0) * 1000) & 0xFFFFFFFF
-
-
 def _open_serial(device: str, baud: int) -> int:
     import termios  # POSIX only; imported here so that UDP works everywhere
 
     speed = getattr(termios, f"B{baud}", None)
     if speed is None:
-        raise EndpointError(f"serial baud rate {baud} is not supported by this system")
+        raise MavlinkUnavailable(f"serial baud rate {baud} is not supported by this system")
     fd = os.open(device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
     try:
         attrs = termios.tcgetattr(fd)
@@ -617,5 +372,5 @@ def _open_serial(device: str, baud: int) -> int:
         termios.tcsetattr(fd, termios.TCSANOW, attrs)
     except termios.error as exc:
         os.close(fd)
-        raise EndpointError(f"{device} is not a serial port: {exc}") from None
+        raise MavlinkUnavailable(f"{device} is not a serial port: {exc}") from None
     return fd

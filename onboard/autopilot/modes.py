@@ -1,12 +1,13 @@
 """Flight-mode names <-> custom_mode numbers, and autopilot autodetection from HEARTBEAT.
 
 Numbers are ArduPilot's (ArduPlane/ArduCopter ``mode.h``) and PX4's custom_mode layout
-``(main << 16) | (sub << 24)`` (design.md §8). Pure tables, no MAVLink import.
+``(main << 16) | (sub << 24)`` (design.md §8). Pure tables, no pymavlink import.
 """
 
 from __future__ import annotations
 
 from onboard.types import AutopilotKind, ModeRequest
+from protocols.wire.mavlink_ids import Autopilot
 
 ARDUPLANE_MODES = {
     0: "MANUAL", 1: "CIRCLE", 2: "STABILIZE", 3: "TRAINING", 4: "ACRO", 5: "FBWA", 6: "FBWB",
@@ -27,10 +28,7 @@ PX4_MAIN = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFF
 PX4_AUTO_SUB = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND",
                 7: "RTGS", 8: "FOLLOW_TARGET", 9: "PRECLAND"}  # fmt: skip
 
-MAV_AUTOPILOT_ARDUPILOTMEGA = 3
-MAV_AUTOPILOT_PX4 = 12
-MAV_TYPE_FIXED_WING = 1
-# fixed-wing-like airframes (VTOLs fly their links in plane mode)
+# MAV_TYPEs of fixed-wing-like airframes (VTOLs fly their links in plane mode), multicopters
 _FIXED_WING_TYPES = {1, 16, 19, 20, 21, 22, 23, 24, 25}
 _MULTICOPTER_TYPES = {2, 3, 4, 13, 14, 15, 29, 35}
 
@@ -60,12 +58,12 @@ _REQUESTS[AutopilotKind.PX4_FW] = _REQUESTS[AutopilotKind.PX4_MC]
 
 def detect(autopilot: int, mav_type: int) -> AutopilotKind | None:
     """The autopilot kind from HEARTBEAT.autopilot and .type, None when not one we drive."""
-    if autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA:
+    if autopilot == Autopilot.ARDUPILOTMEGA:
         if mav_type in _FIXED_WING_TYPES:
             return AutopilotKind.ARDUPLANE
         if mav_type in _MULTICOPTER_TYPES:
             return AutopilotKind.ARDUCOPTER
-    elif autopilot == MAV_AUTOPILOT_PX4:
+    elif autopilot == Autopilot.PX4:
         if mav_type in _FIXED_WING_TYPES:
             return AutopilotKind.PX4_FW
         if mav_type in _MULTICOPTER_TYPES:

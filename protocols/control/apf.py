@@ -75,11 +75,7 @@ def _pair_all(q: FloatArray, link: Link, gradient: Gradient) -> FloatArray:
 
 
 def acceleration(
-    q_m: npt.ArrayLike,
-    p_mps: npt.ArrayLike,
-    link: Link,
-    *,
-    gradient: Gradient = "true",
+    q_m: npt.ArrayLike, p_mps: npt.ArrayLike, link: Link, *, gradient: Gradient = "true"
 ) -> FloatArray:
     """The law's acceleration command for every vehicle in the link frame.
 
@@ -101,25 +97,15 @@ def acceleration(
         u_i, m/s^2. Cost O(N) (cell list at cutoff r*).
     """
     q, p = _states(q_m, p_mps)
-    u = pair_acceleration(q, link, gradient=gradient)
-    u += wall_acceleration(q, link)
-    u -= link.K_per_s * (p - link.v_hat_mps)
-    return u
+    return _law(pair_acceleration(q, link, gradient=gradient), q, p, link)
 
 
 def acceleration_all_pairs(
-    q_m: npt.ArrayLike,
-    p_mps: npt.ArrayLike,
-    link: Link,
-    *,
-    gradient: Gradient = "true",
+    q_m: npt.ArrayLike, p_mps: npt.ArrayLike, link: Link, *, gradient: Gradient = "true"
 ) -> FloatArray:
     """Reference evaluation of :func:`acceleration` over every pair (O(N^2) time and memory)."""
     q, p = _states(q_m, p_mps)
-    u = _pair_all(q, link, gradient)
-    u += wall_acceleration(q, link)
-    u -= link.K_per_s * (p - link.v_hat_mps)
-    return u
+    return _law(_pair_all(q, link, gradient), q, p, link)
 
 
 def acceleration_for(
@@ -151,7 +137,11 @@ def acceleration_for(
     nb = np.asarray(q_neighbours_m, dtype=np.float64).reshape(-1, 3)
     d = q - nb
     w = pair_weight(np.einsum("ik,ik->i", d, d), link, gradient)
-    u: FloatArray = -(w @ d)
-    u += wall_acceleration(q, link)
+    return _law(-(w @ d), q, p, link)
+
+
+def _law(pair_u: FloatArray, q: FloatArray, p: FloatArray, link: Link) -> FloatArray:
+    """u = the pair term ``pair_u`` + the walls' push - K (p - v_hat), m/s^2 (design.md 2)."""
+    u: FloatArray = pair_u + wall_acceleration(q, link)
     u -= link.K_per_s * (p - link.v_hat_mps)
     return u

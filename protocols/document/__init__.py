@@ -1,2 +1,2 @@
-"""Protocol documents and the link model: schema, loader, link, polytope geometry, link frames
-(pure)."""
+"""Protocol documents and the link model: schema, strict JSON decoding, loader, link, polytope
+geometry, link frames (pure)."""

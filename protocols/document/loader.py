@@ -29,63 +29,12 @@ from protocols.document.schema import (
     validate_link_document,
     validate_network_document,
 )
-from protocols.errors import Problem, ProtocolRejected
-from protocols.wire.canonical import DuplicateKey, no_duplicate_keys
-
-__all__ = [
-    "link_to_document",
-    "load_document",
-    "load_link",
-    "load_network",
-    "parse_document",
-    "parse_link",
-    "parse_network",
-]
+from protocols.document.strict_json import decode_json
+from protocols.errors import Problem, ProtocolRejected, read_document
 
 
 def _read_json(path: str | Path, limit_bytes: int) -> Any:
-    source = str(path)
-    p = Path(path)
-    try:
-        size = p.stat().st_size
-        if p.is_dir():
-            raise ProtocolRejected([Problem("", "is a directory, not a file")], source)
-        if size > limit_bytes:
-            raise ProtocolRejected(
-                [Problem("", f"document is {size} bytes; the limit is {limit_bytes} bytes")],
-                source,
-            )
-        data = p.read_bytes()
-    except FileNotFoundError:
-        raise ProtocolRejected([Problem("", "no such file")], source) from None
-    except PermissionError:
-        raise ProtocolRejected([Problem("", "permission denied")], source) from None
-    except OSError as exc:
-        raise ProtocolRejected([Problem("", f"cannot read: {exc.strerror}")], source) from None
-    return _decode_json(data, source)
-
-
-def _decode_json(data: bytes, source: str) -> Any:
-    try:
-        text = data.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise ProtocolRejected(
-            [Problem("", f"not UTF-8 text (byte {exc.start} is {data[exc.start]:#04x})")], source
-        ) from None
-    try:
-        return json.loads(text, object_pairs_hook=no_duplicate_keys)
-    except json.JSONDecodeError as exc:
-        raise ProtocolRejected(
-            [Problem("", f"bad JSON: {exc.msg} at line {exc.lineno} column {exc.colno}")], source
-        ) from None
-    except DuplicateKey as exc:
-        raise ProtocolRejected(
-            [Problem("", f"bad JSON: key {exc.args[0]!r} appears twice in one object")], source
-        ) from None
-    except RecursionError:
-        raise ProtocolRejected([Problem("", "bad JSON: nested too deeply")], source) from None
-    except ValueError as exc:  # e.g. an integer literal beyond the interpreter's digit limit
-        raise ProtocolRejected([Problem("", f"bad JSON: {exc}")], source) from None
+    return decode_json(read_document(path, limit_bytes), str(path), limit_bytes)
 
 
 def _expect_object(raw: Any, expected_schema: str, source: str) -> Mapping[str, Any]:

@@ -149,27 +149,34 @@ def _describe(value: Any) -> str:
     return repr(value)
 
 
+#: pydantic errors whose reason is always the same
+_FIXED_REASONS = {
+    "missing": "missing (required)",
+    "extra_forbidden": "unknown field (not in the schema)",
+    "too_short": "must not be empty",
+}
+#: pydantic type errors -> what the value must be instead
+_MUST_BE = {
+    "float_type": "a number",
+    "finite_number": "a finite number",
+    "int_type": "an integer",
+    "string_type": "a string",
+    "list_type": "a list",
+    "model_type": "an object",
+    "dict_type": "an object",
+    "model_attributes_type": "an object",
+}
+
+
 def _reason(error: Mapping[str, Any]) -> str:
     """Plain-English reason for one pydantic error."""
     kind = error["type"]
     value = error.get("input")
     ctx = error.get("ctx") or {}
-    if kind == "missing":
-        return "missing (required)"
-    if kind == "extra_forbidden":
-        return "unknown field (not in the schema)"
-    if kind == "float_type":
-        return f"must be a number, got {_describe(value)}"
-    if kind == "finite_number":
-        return f"must be a finite number, got {_describe(value)}"
-    if kind == "int_type":
-        return f"must be an integer, got {_describe(value)}"
-    if kind == "string_type":
-        return f"must be a string, got {_describe(value)}"
-    if kind == "list_type":
-        return f"must be a list, got {_describe(value)}"
-    if kind in {"model_type", "dict_type", "model_attributes_type"}:
-        return f"must be an object, got {_describe(value)}"
+    if kind in _FIXED_REASONS:
+        return _FIXED_REASONS[kind]
+    if kind in _MUST_BE:
+        return f"must be {_MUST_BE[kind]}, got {_describe(value)}"
     if kind == "string_pattern_mismatch":
         return (
             f"{value!r} is not a valid name (1-64 characters: letters, digits, '.', '_', '-', "
@@ -182,8 +189,6 @@ def _reason(error: Mapping[str, Any]) -> str:
         return f"must be >= {ctx['ge']:g}, got {value:g}"
     if kind == "less_than_equal":
         return f"must be <= {ctx['le']:g}, got {value:g}"
-    if kind == "too_short":
-        return "must not be empty"
     if kind == "value_error":
         return str(ctx.get("error", error["msg"]))
     return str(error["msg"])
@@ -304,6 +309,17 @@ def _positive(problems: list[Problem], name: str, value: float, what: str) -> No
         problems.append(Problem(name, f"must be > 0 ({what}), got {value:g}"))
 
 
+def _not_below(name: str, value: float, limit_name: str, limit: float) -> Problem:
+    """``name`` is not below ``limit_name``; the message names both without their unit
+    suffix and gives the unit (``v_min 30 >= v_max 25 m/s``)."""
+    short, unit = name.rsplit("_", 1)
+    limit_short = limit_name.rsplit("_", 1)[0]
+    units = {"mps": "m/s", "m": "m"}[unit]
+    return Problem(
+        name, f"must be below {limit_name} ({short} {value:g} >= {limit_short} {limit:g} {units})"
+    )
+
+
 def scalar_problems(link: Link) -> list[Problem]:
     """Semantic problems among a link's numbers (speeds, distances, gains, schedule, validity).
 
@@ -313,13 +329,7 @@ def scalar_problems(link: Link) -> list[Problem]:
     problems: list[Problem] = []
     speed = link.speed_hat_mps
     if link.v_min_mps >= link.v_max_mps:
-        problems.append(
-            Problem(
-                "v_min_mps",
-                f"must be below v_max_mps (v_min {link.v_min_mps:g} >= v_max "
-                f"{link.v_max_mps:g} m/s)",
-            )
-        )
+        problems.append(_not_below("v_min_mps", link.v_min_mps, "v_max_mps", link.v_max_mps))
     elif not link.v_min_mps < speed < link.v_max_mps:
         problems.append(
             Problem(
@@ -331,21 +341,10 @@ def scalar_problems(link: Link) -> list[Problem]:
     _positive(problems, "d_min_m", link.d_min_m, "the minimum separation")
     _positive(problems, "d_hat_m", link.d_hat_m, "the interaction range")
     if link.d_min_m > 0.0 and link.d_hat_m > 0.0 and link.d_min_m >= link.d_hat_m:
-        problems.append(
-            Problem(
-                "d_min_m",
-                f"must be below d_hat_m (d_min {link.d_min_m:g} >= d_hat {link.d_hat_m:g} m)",
-            )
-        )
+        problems.append(_not_below("d_min_m", link.d_min_m, "d_hat_m", link.d_hat_m))
     _positive(problems, "d_hat_b_m", link.d_hat_b_m, "the wall interaction range")
     if link.d_hat_b_m > 0.0 and link.d_b_min_m >= link.d_hat_b_m:
-        problems.append(
-            Problem(
-                "d_b_min_m",
-                f"must be below d_hat_b_m (d_b_min {link.d_b_min_m:g} >= d_hat_b "
-                f"{link.d_hat_b_m:g} m)",
-            )
-        )
+        problems.append(_not_below("d_b_min_m", link.d_b_min_m, "d_hat_b_m", link.d_hat_b_m))
     _positive(problems, "eps", link.eps, "the sigma-norm parameter")
     _positive(problems, "K_per_s", link.K_per_s, "the velocity gain")
     _positive(problems, "entry_period_s", link.entry_period_s, "the entry period T")

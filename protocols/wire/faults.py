@@ -30,13 +30,15 @@ from typing import Generic, TypeVar
 
 import numpy as np
 
+from protocols.errors import UserError
+
 P = TypeVar("P")
 
 #: a held-back packet is delivered this long after the packet it lets pass, s
 _AFTER_S = 1e-6
 
 
-class FaultConfigError(ValueError):
+class FaultConfigError(UserError, ValueError):
     """A fault setting outside its range (one line at the command line)."""
 
 

@@ -29,7 +29,7 @@ from cryptography.hazmat.primitives.serialization import (
     load_pem_public_key,
 )
 
-from protocols.errors import Problem, ProtocolRejected
+from protocols.errors import FileTooLarge, Problem, ProtocolRejected, read_bounded, unreadable
 from protocols.wire.signing import key_id_of
 
 __all__ = [
@@ -94,6 +94,26 @@ def _raw_b64(data: bytes) -> bytes | None:
     return raw if len(raw) == 32 else None
 
 
+def _parse_key(data: bytes, source: str, private: bool) -> Ed25519PrivateKey | Ed25519PublicKey:
+    """The one rule of both key forms: PEM, or base64 of the 32 raw bytes."""
+    kind = "private" if private else "public"
+    wanted = Ed25519PrivateKey if private else Ed25519PublicKey
+    if data.lstrip().startswith(b"-----BEGIN"):
+        try:
+            key = load_pem_private_key(data, None) if private else load_pem_public_key(data)
+        except (ValueError, TypeError) as exc:
+            raise KeyFileError(source, f"not a usable {kind} key ({exc})") from None
+        if not isinstance(key, wanted):
+            raise KeyFileError(source, f"not an Ed25519 key (a {type(key).__name__})")
+        return key
+    raw = _raw_b64(data)
+    if raw is None:
+        raise KeyFileError(source, f"not an Ed25519 {kind} key (PEM or base64 of 32 bytes)")
+    if private:
+        return Ed25519PrivateKey.from_private_bytes(raw)
+    return Ed25519PublicKey.from_public_bytes(raw)
+
+
 def parse_private_key(data: bytes, source: str = "") -> Ed25519PrivateKey:
     """An Ed25519 private key from PEM (PKCS#8, unencrypted) or base64 of its 32 raw bytes.
 
@@ -102,18 +122,9 @@ def parse_private_key(data: bytes, source: str = "") -> Ed25519PrivateKey:
     KeyFileError
         If the bytes hold no unencrypted Ed25519 private key.
     """
-    if data.lstrip().startswith(b"-----BEGIN"):
-        try:
-            key = load_pem_private_key(data, password=None)
-        except (ValueError, TypeError) as exc:
-            raise KeyFileError(source, f"not a usable private key ({exc})") from None
-        if not isinstance(key, Ed25519PrivateKey):
-            raise KeyFileError(source, f"not an Ed25519 key (a {type(key).__name__})")
-        return key
-    raw = _raw_b64(data)
-    if raw is None:
-        raise KeyFileError(source, "not an Ed25519 private key (PEM or base64 of 32 bytes)")
-    return Ed25519PrivateKey.from_private_bytes(raw)
+    key = _parse_key(data, source, private=True)
+    assert isinstance(key, Ed25519PrivateKey)
+    return key
 
 
 def parse_public_key(data: bytes, source: str = "") -> Ed25519PublicKey:
@@ -124,44 +135,38 @@ def parse_public_key(data: bytes, source: str = "") -> Ed25519PublicKey:
     KeyFileError
         If the bytes hold no Ed25519 public key.
     """
-    if data.lstrip().startswith(b"-----BEGIN"):
-        try:
-            key = load_pem_public_key(data)
-        except ValueError as exc:
-            raise KeyFileError(source, f"not a usable public key ({exc})") from None
-        if not isinstance(key, Ed25519PublicKey):
-            raise KeyFileError(source, f"not an Ed25519 key (a {type(key).__name__})")
-        return key
-    raw = _raw_b64(data)
-    if raw is None:
-        raise KeyFileError(source, "not an Ed25519 public key (PEM or base64 of 32 bytes)")
-    return Ed25519PublicKey.from_public_bytes(raw)
+    key = _parse_key(data, source, private=False)
+    assert isinstance(key, Ed25519PublicKey)
+    return key
 
 
-def _read_small(path: Path) -> bytes:
+def read_key_file(
+    path: str | Path, limit_bytes: int = MAX_KEY_FILE_BYTES, what: str = "key file"
+) -> bytes:
+    """The bytes of a key file, refusing one over ``limit_bytes`` unread.
+
+    Raises
+    ------
+    KeyFileError
+        Missing, a directory, unreadable, or too large (``source`` is the path).
+    """
     source = str(path)
     try:
-        if path.stat().st_size > MAX_KEY_FILE_BYTES:
-            raise KeyFileError(source, f"larger than {MAX_KEY_FILE_BYTES} bytes; not a key file")
-        return path.read_bytes()
-    except FileNotFoundError:
-        raise KeyFileError(source, "no such file") from None
-    except IsADirectoryError:
-        raise KeyFileError(source, "is a directory, not a key file") from None
-    except PermissionError:
-        raise KeyFileError(source, "permission denied") from None
+        return read_bounded(path, limit_bytes, what)
+    except FileTooLarge:
+        raise KeyFileError(source, f"larger than {limit_bytes} bytes; not a {what}") from None
     except OSError as exc:
-        raise KeyFileError(source, f"cannot read: {exc.strerror}") from None
+        raise KeyFileError(source, unreadable(exc, what)) from None
 
 
 def load_private_key(path: str | Path) -> Ed25519PrivateKey:
     """Read a private key file (see :func:`parse_private_key`)."""
-    return parse_private_key(_read_small(Path(path)), str(path))
+    return parse_private_key(read_key_file(path), str(path))
 
 
 def load_public_key(path: str | Path) -> Ed25519PublicKey:
     """Read a public key file (see :func:`parse_public_key`)."""
-    return parse_public_key(_read_small(Path(path)), str(path))
+    return parse_public_key(read_key_file(path), str(path))
 
 
 @dataclass(frozen=True)

@@ -16,6 +16,7 @@ class Autopilot(IntEnum):
 
     GENERIC = 0
     ARDUPILOTMEGA = 3
+    INVALID = 8  # not an autopilot (a GCS, a companion computer)
     PX4 = 12
 
 
@@ -24,6 +25,8 @@ class VehicleType(IntEnum):
 
     FIXED_WING = 1
     QUADROTOR = 2
+    GCS = 6
+    ONBOARD_CONTROLLER = 18
 
 
 class ModeFlag(IntFlag):
@@ -108,26 +111,38 @@ class Cmd(IntEnum):
 
 
 class Msg(IntEnum):
-    """MAVLink message ids the SITL can send (OBSTACLE_DISTANCE_3D is ardupilotmega's)."""
+    """MAVLink message ids the SITL can send (OBSTACLE_DISTANCE_3D is ardupilotmega's), and
+    the PX4 streams the executor turns off (``onboard.autopilot.adapters.PX4_UNUSED_STREAMS``;
+    the SITL sends only its ``sitl.firmware.flavours.STREAMABLE`` and replies)."""
 
     HEARTBEAT = 0
     SYS_STATUS = 1
     SYSTEM_TIME = 2
     PARAM_VALUE = 22
     GPS_RAW_INT = 24
+    SCALED_PRESSURE = 29
     ATTITUDE = 30
+    ATTITUDE_QUATERNION = 31
     LOCAL_POSITION_NED = 32
     GLOBAL_POSITION_INT = 33
+    SERVO_OUTPUT_RAW = 36
     MISSION_COUNT = 44
     VFR_HUD = 74
     COMMAND_ACK = 77
+    ATTITUDE_TARGET = 83
+    POSITION_TARGET_LOCAL_NED = 85
+    HIGHRES_IMU = 105
+    DISTANCE_SENSOR = 132
+    ALTITUDE = 141
     BATTERY_STATUS = 147
     AUTOPILOT_VERSION = 148
+    ESTIMATOR_STATUS = 230
     HOME_POSITION = 242
     MESSAGE_INTERVAL = 244
     EXTENDED_SYS_STATE = 245
     ADSB_VEHICLE = 246
     STATUSTEXT = 253
+    ODOMETRY = 331
     OBSTACLE_DISTANCE_3D = 11037
 
 
@@ -149,5 +164,75 @@ class Frame(IntEnum):
     BODY_FRD = 12
 
 
+class SpeedType(IntEnum):
+    """SPEED_TYPE (GUIDED_CHANGE_SPEED param1, DO_CHANGE_SPEED param1)."""
+
+    AIRSPEED = 0
+    GROUNDSPEED = 1
+
+
+class HeadingType(IntEnum):
+    """HEADING_TYPE (GUIDED_CHANGE_HEADING param1)."""
+
+    COURSE_OVER_GROUND = 0
+    HEADING = 1
+
+
+class ParamType(IntEnum):
+    """MAV_PARAM_TYPE (PARAM_SET, PARAM_VALUE param_type)."""
+
+    REAL32 = 9
+
+
+class AdsbFlags(IntFlag):
+    """ADSB_FLAGS (ADSB_VEHICLE flags): which fields are valid."""
+
+    VALID_COORDS = 1
+    VALID_ALTITUDE = 2
+    VALID_HEADING = 4
+    VALID_VELOCITY = 8
+
+
+class PositionTargetTypemask(IntFlag):
+    """POSITION_TARGET_TYPEMASK (SET_POSITION_TARGET_* type_mask): the fields to ignore."""
+
+    X_IGNORE = 1
+    Y_IGNORE = 2
+    Z_IGNORE = 4
+    VX_IGNORE = 8
+    VY_IGNORE = 16
+    VZ_IGNORE = 32
+    AX_IGNORE = 64
+    AY_IGNORE = 128
+    AZ_IGNORE = 256
+    FORCE_SET = 512
+    YAW_IGNORE = 1024
+    YAW_RATE_IGNORE = 2048
+
+
+class AttitudeTargetTypemask(IntFlag):
+    """ATTITUDE_TARGET_TYPEMASK (SET_ATTITUDE_TARGET type_mask): the fields to ignore."""
+
+    BODY_ROLL_RATE_IGNORE = 1
+    BODY_PITCH_RATE_IGNORE = 2
+    BODY_YAW_RATE_IGNORE = 4
+    THROTTLE_IGNORE = 64
+    ATTITUDE_IGNORE = 128
+
+
 #: mirrors whose names are not a dialect prefix + member (checked by their own tests)
 UNCHECKED: tuple[type, ...] = ()
+
+
+class DataStream(IntEnum):
+    """MAV_DATA_STREAM (REQUEST_DATA_STREAM stream_id; ArduPilot's stream groups)."""
+
+    ALL = 0
+    RAW_SENSORS = 1
+    EXTENDED_STATUS = 2
+    RC_CHANNELS = 3
+    RAW_CONTROLLER = 4
+    POSITION = 6
+    EXTRA1 = 10
+    EXTRA2 = 11
+    EXTRA3 = 12

@@ -26,7 +26,8 @@ import stat
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from protocols.wire.keys import KeyFileError
+from protocols.errors import unreadable
+from protocols.wire.keys import KeyFileError, read_key_file
 
 __all__ = [
     "EPOCH_2015_UNIX_S",
@@ -58,6 +59,8 @@ MAX_STREAMS = 16
 IFLAG_SIGNED = 0x01
 SIGNATURE_LEN = 13
 KEY_LEN = 32
+#: A key file is 65 bytes; refuse to read anything much larger.
+MAX_KEY_FILE_BYTES = 4096
 #: RADIO_STATUS (109) and RADIO (166): ArduPilot accepts them unsigned (a radio cannot sign)
 UNSIGNED_ALLOWED_MSGIDS = frozenset((109, 166))
 _TS_MAX = (1 << 48) - 1
@@ -214,26 +217,18 @@ def load_mavlink_key(path: str | Path) -> bytes:
     Refuses a file that others than its owner may read or write (mode & 0o077), as ssh
     does with private keys: ``chmod 600 FILE``.
     """
-    p, source = Path(path), str(path)
+    source = str(path)
     try:
-        st = p.stat()
-        if stat.S_ISDIR(st.st_mode):
-            raise KeyFileError(source, "is a directory, not a key file")
-        if st.st_mode & 0o077:
-            raise KeyFileError(
-                source, f"mode {stat.S_IMODE(st.st_mode):04o} lets others read it; "
-                f"chmod 600 {source}",
-            )  # fmt: skip
-        if st.st_size > 4096:
-            raise KeyFileError(source, "larger than 4096 bytes; not a MAVLink key file")
-        data = p.read_bytes()
-    except FileNotFoundError:
-        raise KeyFileError(source, "no such file") from None
-    except PermissionError:
-        raise KeyFileError(source, "permission denied") from None
+        st = Path(path).stat()
     except OSError as exc:
-        raise KeyFileError(source, f"cannot read: {exc.strerror}") from None
-    return parse_mavlink_key(data, source)
+        raise KeyFileError(source, unreadable(exc)) from None
+    if stat.S_ISDIR(st.st_mode):
+        raise KeyFileError(source, "is a directory, not a key file")
+    if st.st_mode & 0o077:
+        raise KeyFileError(
+            source, f"mode {stat.S_IMODE(st.st_mode):04o} lets others read it; chmod 600 {source}"
+        )
+    return parse_mavlink_key(read_key_file(path, MAX_KEY_FILE_BYTES, "MAVLink key file"), source)
 
 
 def write_mavlink_key(path: str | Path, key: bytes | None = None) -> bytes:

@@ -30,8 +30,9 @@ from cryptography.hazmat.primitives.serialization import Encoding, PublicFormat
 from protocols.document.link import Link
 from protocols.document.loader import link_to_document, parse_link
 from protocols.document.schema import LINK_SCHEMA
+from protocols.document.strict_json import MAX_DOCUMENT_BYTES, decode_json
 from protocols.errors import Problem, ProtocolRejected
-from protocols.wire.canonical import MAX_DOCUMENT_BYTES, CanonicalError, canonical_json, decode_json
+from protocols.wire.canonical import CanonicalError, canonical_json
 
 __all__ = [
     "DEFAULT_SKEW_S",
@@ -49,7 +50,6 @@ __all__ = [
     "sign_document",
     "sign_link",
     "verify_envelope",
-    "verify_envelope_document",
 ]
 
 SIGNED_SCHEMA = "skylane.signed/1"
@@ -202,7 +202,7 @@ def open_envelope(
 ) -> tuple[dict[str, Any] | None, list[Problem]]:
     """Check an envelope's structure, key and signature; return its payload if authentic.
 
-    The payload is *not* validated as a link here (see :func:`verify_envelope_document`).
+    The payload is *not* validated as a link here (see :func:`verify_envelope`).
 
     Returns
     -------
@@ -299,8 +299,8 @@ def freshness_problems(
     return problems
 
 
-def verify_envelope_document(
-    envelope: Any,
+def verify_envelope(
+    data: bytes | Mapping[str, Any],
     trusted: Mapping[str, Ed25519PublicKey],
     *,
     now_unix_s: float,
@@ -308,11 +308,34 @@ def verify_envelope_document(
     skew_s: float = DEFAULT_SKEW_S,
     source: str = "",
 ) -> Link:
-    """:func:`verify_envelope` on an already decoded JSON value.
+    """Verify received bytes as a signed protocol and return the link it carries.
 
-    Prefer :func:`verify_envelope` on the received bytes: it also enforces the size limit and
-    refuses duplicate keys before anything is decoded.
+    Parameters
+    ----------
+    data : bytes or mapping
+        The envelope as received (at most ``MAX_ENVELOPE_BYTES``, decoded strictly here:
+        prefer the bytes, so that the size limit and duplicate keys are checked), or one
+        already decoded.
+    trusted : mapping of key id to Ed25519 public key
+        Keys this receiver trusts, e.g. a :class:`protocols.wire.keys.TrustStore`.
+    now_unix_s : float
+        The receiver's clock, Unix seconds.
+    flown_version : int, mapping of link id to int, or None
+        Version of this link currently flown (None: none); a mapping is looked up by the
+        payload's link id. Versions less than or equal to it are refused as replays.
+    skew_s : float
+        How far, in s, ``valid_from_unix_s`` may lie ahead of ``now_unix_s``.
+    source : str
+        Where the bytes came from, for error messages.
+
+    Raises
+    ------
+    ProtocolRejected
+        With a specific problem: size, JSON, envelope structure, unknown key, canonical form,
+        payload changed, bad signature, every link validation problem (``payload.*``), replay,
+        expiry, not yet valid.
     """
+    envelope = decode_json(data, source) if isinstance(data, bytes) else data
     payload, problems = open_envelope(envelope, trusted)
     if payload is None:
         raise ProtocolRejected(problems, source)
@@ -334,47 +357,3 @@ def verify_envelope_document(
     if problems:
         raise ProtocolRejected(problems, source)
     return link
-
-
-def verify_envelope(
-    data: bytes,
-    trusted: Mapping[str, Ed25519PublicKey],
-    *,
-    now_unix_s: float,
-    flown_version: int | Mapping[str, int] | None,
-    skew_s: float = DEFAULT_SKEW_S,
-    source: str = "",
-) -> Link:
-    """Verify received bytes as a signed protocol and return the link it carries.
-
-    Parameters
-    ----------
-    data : bytes
-        The envelope as received (at most ``MAX_ENVELOPE_BYTES``).
-    trusted : mapping of key id to Ed25519 public key
-        Keys this receiver trusts, e.g. a :class:`protocols.wire.keys.TrustStore`.
-    now_unix_s : float
-        The receiver's clock, Unix seconds.
-    flown_version : int, mapping of link id to int, or None
-        Version of this link currently flown (None: none); a mapping is looked up by the
-        payload's link id. Versions less than or equal to it are refused as replays.
-    skew_s : float
-        How far, in s, ``valid_from_unix_s`` may lie ahead of ``now_unix_s``.
-    source : str
-        Where the bytes came from, for error messages.
-
-    Raises
-    ------
-    ProtocolRejected
-        With a specific problem: size, JSON, envelope structure, unknown key, canonical form,
-        payload changed, bad signature, every link validation problem (``payload.*``), replay,
-        expiry, not yet valid.
-    """
-    return verify_envelope_document(
-        decode_json(data, source),
-        trusted,
-        now_unix_s=now_unix_s,
-        flown_version=flown_version,
-        skew_s=skew_s,
-        source=source,
-    )

@@ -4,88 +4,71 @@ Pure string building: the transports (``ground.zenoh_io``, ``onboard.zenoh_io``)
 use these, so a key has one spelling everywhere. Every name that goes into a key has already
 been checked against the schema's name pattern (no ``/``, ``*``, ``$``, ``?``, ``#``), so
 plain string formatting is safe here.
+
+Each kind of key is one :class:`Topic` (its template under ``skylane/<net>/``); the functions
+below are its ``key`` and ``selector``, named as every caller knows them.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 PREFIX = "skylane"
 
 
-def protocol_key(net: str, link_id: str) -> str:
-    """``skylane/<net>/link/<link>/protocol``: a link's protocol document (put and get)."""
-    return f"{PREFIX}/{net}/link/{link_id}/protocol"
+@dataclass(frozen=True)
+class Topic:
+    """A kind of key: ``template`` after ``skylane/<net>/``, ``{}`` where a name goes.
 
-
-def protocols_selector(net: str) -> str:
-    """What a late joiner ``get``s to receive every link's current protocol."""
-    return f"{PREFIX}/{net}/link/*/protocol"
-
-
-def route_key(net: str, vehicle: str) -> str:
-    """``skylane/<net>/route/<vehicle>``: the operator's link sequence for a vehicle."""
-    return f"{PREFIX}/{net}/route/{vehicle}"
-
-
-def routes_selector(net: str) -> str:
-    return f"{PREFIX}/{net}/route/*"
-
-
-def state_key(net: str, vehicle: str) -> str:
-    """``skylane/<net>/vehicle/<vehicle>/state``: a vehicle's published state."""
-    return f"{PREFIX}/{net}/vehicle/{vehicle}/state"
-
-
-def states_selector(net: str) -> str:
-    return f"{PREFIX}/{net}/vehicle/*/state"
-
-
-def admission_key(net: str, link_id: str) -> str:
-    """``skylane/<net>/admission/<link>``: entry requests (get) and grants (reply)."""
-    return f"{PREFIX}/{net}/admission/{link_id}"
-
-
-def admissions_selector(net: str) -> str:
-    return f"{PREFIX}/{net}/admission/*"
-
-
-def alert_key(net: str, kind: str, vehicle: str) -> str:
-    """``skylane/<net>/alert/<kind>/<vehicle>``: one monitor alert."""
-    return f"{PREFIX}/{net}/alert/{kind}/{vehicle}"
-
-
-def alerts_selector(net: str) -> str:
-    return f"{PREFIX}/{net}/alert/**"
-
-
-def alive_key(net: str, vehicle: str) -> str:
-    """``skylane/<net>/alive/<vehicle>``: a vehicle's liveliness token."""
-    return f"{PREFIX}/{net}/alive/{vehicle}"
-
-
-def alives_selector(net: str) -> str:
-    return f"{PREFIX}/{net}/alive/*"
-
-
-def swap_key(net: str, link_id: str) -> str:
-    """``skylane/<net>/ground/swap/<link>``: operator's protocol swap, a query to the ground.
-
-    Not in design.md section 4: it is the operator's channel to a running ground station, the
-    payload is the new link document and the reply says which version went out (or why not).
+    Attributes
+    ----------
+    template : str
+        E.g. ``"link/{}/protocol"``; ``{}`` are filled in order (link, vehicle, kind...).
+    wildcard : str
+        What the selector puts for the names: ``*`` (one chunk each) or ``**`` (the rest).
     """
-    return f"{PREFIX}/{net}/ground/swap/{link_id}"
+
+    template: str
+    wildcard: str = "*"
+
+    def key(self, net: str, *names: str) -> str:
+        """The concrete key of ``names`` in network ``net``."""
+        return f"{PREFIX}/{net}/" + self.template.format(*names)
+
+    def selector(self, net: str) -> str:
+        """Every key of this kind in ``net`` (what a subscriber, queryable or late joiner uses)."""
+        if self.wildcard == "**":
+            return f"{PREFIX}/{net}/" + self.template.split("{}")[0] + "**"
+        return self.key(net, *["*"] * self.template.count("{}"))
 
 
-def swaps_selector(net: str) -> str:
-    return f"{PREFIX}/{net}/ground/swap/*"
+#: ``skylane/<net>/link/<link>/protocol``: a link's protocol document (put and get)
+PROTOCOL = Topic("link/{}/protocol")
+#: ``skylane/<net>/route/<vehicle>``: the operator's link sequence for a vehicle
+ROUTE = Topic("route/{}")
+#: ``skylane/<net>/vehicle/<vehicle>/state``: a vehicle's published state
+STATE = Topic("vehicle/{}/state")
+#: ``skylane/<net>/admission/<link>``: entry requests (get) and grants (reply)
+ADMISSION = Topic("admission/{}")
+#: ``skylane/<net>/alert/<kind>/<vehicle>``: one monitor alert
+ALERT = Topic("alert/{}/{}", wildcard="**")
+#: ``skylane/<net>/alive/<vehicle>``: a vehicle's liveliness token
+ALIVE = Topic("alive/{}")
+#: ``skylane/<net>/ground/swap/<link>``: the operator's protocol swap, a query to the ground.
+#: Not in design.md section 4: it is the operator's channel to a running ground station, the
+#: payload is the new link document and the reply says which version went out (or why not).
+SWAP = Topic("ground/swap/{}")
+#: ``skylane/<net>/ground/route/<vehicle>``: the operator's route assignment (a query)
+ROUTE_COMMAND = Topic("ground/route/{}")
 
-
-def route_command_key(net: str, vehicle: str) -> str:
-    """``skylane/<net>/ground/route/<vehicle>``: operator's route assignment (a query)."""
-    return f"{PREFIX}/{net}/ground/route/{vehicle}"
-
-
-def route_commands_selector(net: str) -> str:
-    return f"{PREFIX}/{net}/ground/route/*"
+protocol_key, protocols_selector = PROTOCOL.key, PROTOCOL.selector
+route_key, routes_selector = ROUTE.key, ROUTE.selector
+state_key, states_selector = STATE.key, STATE.selector
+admission_key, admissions_selector = ADMISSION.key, ADMISSION.selector
+alert_key, alerts_selector = ALERT.key, ALERT.selector
+alive_key, alives_selector = ALIVE.key, ALIVE.selector
+swap_key, swaps_selector = SWAP.key, SWAP.selector
+route_command_key, route_commands_selector = ROUTE_COMMAND.key, ROUTE_COMMAND.selector
 
 
 def last_segment(key: str, index: int) -> str:

@@ -108,8 +108,10 @@ def build_config(settings: ZenohSettings, zenoh: Any, *, default_mode: str = "pe
         try:
             config.insert_json5(key, value)
         except zenoh.ZError as exc:
+            # the list as Python shows it (['tcp/...']): the message the ground always gave
+            shown = json.loads(value)
             raise EndpointError(
-                f"bad Zenoh endpoint in {value}: {zenoh_reason(str(exc))}"
+                f"bad Zenoh endpoint in {shown}: {zenoh_reason(str(exc))}"
             ) from None
     return config
 

@@ -6,14 +6,16 @@ from __future__ import annotations
 
 import logging
 import math
+from typing import ClassVar
 
+from protocols.wire.mavlink_ids import Cmd, Frame, Result
 from sitl import models
-from sitl.firmware.autopilot import Autopilot, all_finite, as_int, enu_from_ned, rotate_body_to_ned
+from sitl.firmware.autopilot import Autopilot
 from sitl.firmware.common import (
     LOCAL_FRAMES,
     REPOSITION_CHANGE_MODE,
 )
-from sitl.firmware.flavours import Cmd, Frame, Mode, Nav, Result
+from sitl.firmware.flavours import Mode, Nav
 from sitl.firmware.requests import (
     ACC_IGNORE,
     FORCE_SET,
@@ -22,6 +24,10 @@ from sitl.firmware.requests import (
     YAW_IGNORE,
     CommandRequest,
     PositionTarget,
+    all_finite,
+    as_int,
+    enu_from_ned,
+    rotate_body_to_ned,
 )
 
 log = logging.getLogger(__name__)
@@ -30,8 +36,13 @@ log = logging.getLogger(__name__)
 class ArduCopter(Autopilot):
     """ArduCopter 4.8 (a quad)."""
 
-    def __init__(self, *args: object, **kwargs: object) -> None:
-        super().__init__(*args, **kwargs)  # type: ignore[arg-type]
+    MODE_COMMANDS: ClassVar[dict[int, str]] = {
+        Cmd.NAV_LAND: "LAND",
+        Cmd.NAV_RETURN_TO_LAUNCH: "RTL",
+        Cmd.NAV_LOITER_UNLIM: "LOITER",
+    }
+
+    def _init_family(self) -> None:
         self.sp_s = -math.inf  # last velocity/acceleration setpoint (GUID_TIMEOUT)
         self.sp_times_out = False
         self.ground_since_s: float | None = None
@@ -73,8 +84,7 @@ class ArduCopter(Autopilot):
                     stage["k"], stage["t"] = 2, now_s
             if stage["k"] == 2 and now_s - stage["t"] >= self.params["RTL_LOIT_TIME"] / 1000.0:
                 stage["k"] = 3
-                self.swarm.land(self.i)
-                self._guide = None
+                self._touch_down()
 
         self._guide = guide
 
@@ -88,15 +98,6 @@ class ArduCopter(Autopilot):
                 return Result.FAILED
             self.swarm.launch(self.i, alt)
             self.sp_times_out = False
-            return Result.ACCEPTED
-        if c == Cmd.NAV_LAND:
-            self._set_mode(self.flavour.mode("LAND"), now_s)
-            return Result.ACCEPTED
-        if c == Cmd.NAV_RETURN_TO_LAUNCH:
-            self._set_mode(self.flavour.mode("RTL"), now_s)
-            return Result.ACCEPTED
-        if c == Cmd.NAV_LOITER_UNLIM:
-            self._set_mode(self.flavour.mode("LOITER"), now_s)
             return Result.ACCEPTED
         if c == Cmd.DO_CHANGE_SPEED:
             return Result.ACCEPTED if req.params[1] > 0 else Result.FAILED

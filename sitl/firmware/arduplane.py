@@ -5,23 +5,30 @@ rule."""
 from __future__ import annotations
 
 import math
+from typing import ClassVar
 
+from protocols.wire.mavlink_ids import Cmd, Frame, HeadingType, Result, SpeedType
 from sitl import models
-from sitl.firmware.autopilot import as_int
 from sitl.firmware.common import (
-    ALT_FRAMES,
     REPOSITION_CHANGE_MODE,
     FixedWingMixin,
 )
-from sitl.firmware.flavours import Cmd, Frame, Mode, Nav, Result
-from sitl.firmware.requests import CommandRequest, PositionTarget
+from sitl.firmware.flavours import Mode, Nav
+from sitl.firmware.requests import GLOBAL_FRAMES, CommandRequest, PositionTarget, as_int
+
+# HEADING_TYPE_DEFAULT (GUIDED_CHANGE_HEADING param1): not in mavlink_ids.HeadingType yet
+HEADING_TYPE_DEFAULT = 2
 
 
 class ArduPlane(FixedWingMixin):
     """ArduPlane 4.8 (no quadplane)."""
 
-    def __init__(self, *args: object, **kwargs: object) -> None:
-        super().__init__(*args, **kwargs)  # type: ignore[arg-type]
+    MODE_COMMANDS: ClassVar[dict[int, str]] = {
+        Cmd.NAV_RETURN_TO_LAUNCH: "RTL",
+        Cmd.NAV_LOITER_UNLIM: "LOITER",
+    }
+
+    def _init_family(self) -> None:
         self._fw_init()
         self.g_speed_mps: float | None = None
         self.g_heading: tuple[int, float, float] | None = None  # (type, rad ENU, accel)
@@ -112,7 +119,7 @@ class ArduPlane(FixedWingMixin):
         if c == Cmd.GUIDED_CHANGE_SPEED:
             if not guided:
                 return Result.FAILED
-            if as_int(req.params[0]) != 0:  # SPEED_TYPE_AIRSPEED only
+            if as_int(req.params[0]) != SpeedType.AIRSPEED:  # the only one it takes
                 return Result.DENIED
             speed = req.params[1]
             if not self.params["AIRSPEED_MIN"] <= speed <= self.params["AIRSPEED_MAX"]:
@@ -144,11 +151,11 @@ class ArduPlane(FixedWingMixin):
             if not 0.0 <= heading_deg < 360.0:
                 return Result.DENIED
             kind = as_int(req.params[0])
-            if kind == 2:  # HEADING_TYPE_DEFAULT: back to the guided loiter
+            if kind == HEADING_TYPE_DEFAULT:  # back to the guided loiter
                 self.g_heading = None
                 self._enter_guided_loiter()
                 return Result.ACCEPTED
-            if kind not in (0, 1):
+            if kind not in (HeadingType.COURSE_OVER_GROUND, HeadingType.HEADING):
                 return Result.DENIED
             theta = math.radians(90.0 - heading_deg)
             accel = req.params[2] if math.isfinite(req.params[2]) else 0.05
@@ -159,12 +166,13 @@ class ArduPlane(FixedWingMixin):
             if self.mode.nav not in (Nav.GUIDED, Nav.AUTO):
                 return Result.FAILED
             speed = req.params[1]
-            if as_int(req.params[0]) == 0 and speed > 0:
+            if as_int(req.params[0]) == SpeedType.AIRSPEED and speed > 0:
                 lo, hi = self.params["AIRSPEED_MIN"], self.params["AIRSPEED_MAX"]
                 self.params.set("AIRSPEED_CRUISE", min(max(speed, lo), hi))
                 self._apply_guided()
                 return Result.ACCEPTED
-            return Result.ACCEPTED if as_int(req.params[0]) == 1 and speed > 0 else Result.FAILED
+            ground = as_int(req.params[0]) == SpeedType.GROUNDSPEED
+            return Result.ACCEPTED if ground and speed > 0 else Result.FAILED
         if c == Cmd.DO_REPOSITION:
             if req.pos_enu_m is None:
                 return Result.DENIED
@@ -194,12 +202,6 @@ class ArduPlane(FixedWingMixin):
             return (
                 Result.DENIED if req.frame not in (None, Frame.LOCAL_OFFSET_NED) else Result.FAILED
             )
-        if c == Cmd.NAV_RETURN_TO_LAUNCH:
-            self._set_mode(self.flavour.mode("RTL"), now_s)
-            return Result.ACCEPTED
-        if c == Cmd.NAV_LOITER_UNLIM:
-            self._set_mode(self.flavour.mode("LOITER"), now_s)
-            return Result.ACCEPTED
         if c == Cmd.MISSION_START:
             if req.params[0] != 0 or req.params[1] != 0:
                 return Result.DENIED
@@ -208,7 +210,7 @@ class ArduPlane(FixedWingMixin):
         return Result.UNSUPPORTED
 
     def _alt_enu(self, alt: float, frame: int) -> float | None:
-        if frame not in ALT_FRAMES or not math.isfinite(alt):
+        if frame not in GLOBAL_FRAMES or not math.isfinite(alt):
             return None
         if frame in (Frame.GLOBAL, Frame.GLOBAL_INT):
             return alt - self.config.origin_alt_amsl_m
@@ -230,7 +232,7 @@ class ArduPlane(FixedWingMixin):
         self._guide = None
         kind, theta, accel = self.g_heading
         cmd: dict[str, float] = {"max_lat_accel_mps2": accel, "airspeed_mps": self._cruise_mps()}
-        cmd["course_enu_rad" if kind == 0 else "theta_enu_rad"] = theta
+        cmd["course_enu_rad" if kind == HeadingType.COURSE_OVER_GROUND else "theta_enu_rad"] = theta
         if self.g_alt is not None:
             alt, rate = self.g_alt
             cmd["alt_m"] = alt

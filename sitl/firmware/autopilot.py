@@ -16,24 +16,27 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from typing import ClassVar
 
+from protocols.wire.mavlink_ids import (
+    Cmd,
+    LandedState,
+    ModeFlag,
+    Msg,
+    Result,
+    Severity,
+    SystemState,
+)
 from sitl import models
 from sitl.firmware.flavours import (
     ARDUPILOT_STREAM_GROUPS,
     DATA_STREAM_GROUPS,
     REQUESTABLE,
     STREAMABLE,
-    Cmd,
     Flavour,
-    LandedState,
     Mode,
-    ModeFlag,
-    Msg,
     Nav,
-    Result,
-    Severity,
-    SystemState,
 )
 from sitl.firmware.params import ParamTable, ParamType, ParamValue, decode_bytewise, encode_bytewise
 from sitl.firmware.requests import (
@@ -55,10 +58,14 @@ from sitl.firmware.requests import (
     SetModeRequest,
     StatusText,
     StreamControl,
+    as_int,
 )
 from sitl.swarm import Swarm
 
 log = logging.getLogger(__name__)
+
+# ArduPilot answers a read by name, and echoes a set, with param_index -1 (65535 on the wire)
+ECHO_INDEX = 65535
 
 
 @dataclass(frozen=True)
@@ -77,37 +84,16 @@ class AutopilotConfig:
     nav_period_s: float = 0.1
 
 
-def enu_from_ned(v: tuple[float, float, float]) -> tuple[float, float, float]:
-    return (v[1], v[0], -v[2])
-
-
-def rotate_body_to_ned(
-    v: tuple[float, float, float], yaw_enu_rad: float
-) -> tuple[float, float, float]:
-    """Body (forward, right, down) -> NED by the yaw only (ArduCopter's rotate_body_frame_to_NE)."""
-    psi = math.pi / 2.0 - yaw_enu_rad  # compass yaw
-    c, s = math.cos(psi), math.sin(psi)
-    return (v[0] * c - v[1] * s, v[0] * s + v[1] * c, v[2])
-
-
-def all_finite(*values: float) -> bool:
-    return all(math.isfinite(v) for v in values)
-
-
-def as_int(value: float, default: int = -1) -> int:
-    """int(value) for a float parameter; ``default`` for NaN, infinities and huge values."""
-    if not math.isfinite(value) or abs(value) > 2**31:
-        return default
-    return int(value)
-
-
 class Autopilot:
     """The emulated autopilot of vehicle ``index`` of ``swarm``.
 
     Subclasses (:mod:`sitl.firmware.families`) implement ``_command`` (flavour commands),
     ``_mode_change`` rules, ``_enter`` (what a mode does) and ``_update`` (timeouts and
-    guidance, run every ``config.nav_period_s``).
+    guidance, run every ``config.nav_period_s``); ``MODE_COMMANDS`` names the commands that
+    only switch to a mode (accepted at once).
     """
+
+    MODE_COMMANDS: ClassVar[dict[int, str]] = {}
 
     def __init__(
         self,
@@ -150,6 +136,10 @@ class Autopilot:
         self.battery_used_mah = 0.0
         self._last_tick_s = now_s
         self._default_streams()
+        self._init_family()
+
+    def _init_family(self) -> None:
+        """The family's own state, set up at the end of ``__init__`` (subclasses override)."""
 
     # ------------------------------------------------------------------ state for telemetry
     @property
@@ -213,7 +203,7 @@ class Autopilot:
             k = req.index if req.index >= 0 else self._param_index(req.name)
             value = self._param_value(k) if k is not None else None
             if value is not None and req.index < 0 and self.flavour.is_ardupilot:
-                value = ParamValue(value.name, value.value, value.type, value.count, 65535)
+                value = replace(value, index=ECHO_INDEX)
             if value is not None:
                 out.append(value)
         elif isinstance(req, ParamSetRequest):
@@ -290,6 +280,10 @@ class Autopilot:
             else:
                 return Result.DENIED
             out.append(SendMessage(Msg.HOME_POSITION))
+            return Result.ACCEPTED
+        mode_name = self.MODE_COMMANDS.get(c)
+        if mode_name is not None:  # a command that only switches mode
+            self._set_mode(self.flavour.mode(mode_name), now_s)
             return Result.ACCEPTED
         return self._command(req, now_s)
 
@@ -390,6 +384,11 @@ class Autopilot:
         self._set_mode(mode, now_s)
         return Result.ACCEPTED
 
+    def _touch_down(self) -> None:
+        """The last stage of a return: land where it is and stop guiding."""
+        self.swarm.land(self.i)
+        self._guide = None
+
     def _set_mode(self, mode: Mode, now_s: float, reason: str = "") -> None:
         changed = mode != self.mode
         self.mode = mode
@@ -433,7 +432,7 @@ class Autopilot:
         v = self.params.value_at(k)
         if v is None or not self.flavour.bytewise_params or v.type == ParamType.REAL32:
             return v
-        return ParamValue(v.name, encode_bytewise(v.value, v.type), v.type, v.count, v.index)
+        return replace(v, value=encode_bytewise(v.value, v.type))
 
     def _param_set(self, req: ParamSetRequest) -> list[Reply]:
         current = self.params.value_of(req.name)
@@ -449,8 +448,7 @@ class Autopilot:
         if outcome.reply is not None:
             v = self._param_value(outcome.reply.index)
             if v is not None and self.flavour.is_ardupilot:
-                # GCS::send_parameter_value echoes a set with param_index -1 (65535)
-                v = ParamValue(v.name, v.value, v.type, v.count, 65535)
+                v = replace(v, index=ECHO_INDEX)  # GCS::send_parameter_value
             if v is not None:
                 out.append(v)
         return out

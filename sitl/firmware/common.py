@@ -6,20 +6,11 @@ from __future__ import annotations
 
 import math
 
+from protocols.wire.mavlink_ids import Frame
 from sitl.firmware.autopilot import Autopilot
 from sitl.firmware.fixed_wing_nav import FixedWingNav
-from sitl.firmware.flavours import Frame
 
 LOCAL_FRAMES = (Frame.LOCAL_NED, Frame.LOCAL_OFFSET_NED, Frame.BODY_NED, Frame.BODY_OFFSET_NED)
-# ArduPilot's mavlink_coordinate_frame_to_location_alt_frame
-ALT_FRAMES = (
-    Frame.GLOBAL,
-    Frame.GLOBAL_INT,
-    Frame.GLOBAL_RELATIVE_ALT,
-    Frame.GLOBAL_RELATIVE_ALT_INT,
-    Frame.GLOBAL_TERRAIN_ALT,
-    Frame.GLOBAL_TERRAIN_ALT_INT,
-)
 REPOSITION_CHANGE_MODE = 1  # MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
 
 

@@ -4,9 +4,9 @@
 ArduPlane (GCS_MAVLink_Plane.cpp, mode_guided.cpp), ArduCopter (GCS_MAVLink_Copter.cpp,
 mode_guided.cpp) and PX4 (Commander.cpp, offboardCheck.cpp, failsafe.cpp) as emulated
 here; docs/sitl.md gives the file and function of every rule and what could not be matched.
-Each family lives in a module of its own (``firmware_arduplane``, ``firmware_arducopter``,
-``firmware_px4``; the fixed-wing guidance they share in ``firmware_common``); this one maps a
-flavour family to its class.
+Each family lives in a module of its own (:mod:`sitl.firmware.arduplane`,
+:mod:`sitl.firmware.arducopter`, :mod:`sitl.firmware.px4`; the fixed-wing guidance they
+share in :mod:`sitl.firmware.common`); this one maps a flavour family to its class.
 """
 
 from __future__ import annotations

@@ -1,28 +1,39 @@
-"""What each emulated firmware looks like on the wire: ids, modes, parameters, stream rates.
+"""What each emulated firmware looks like on the wire: ids, modes, stream rates, identity.
 
 Four flavours: ArduPlane and ArduCopter (ArduPilot 4.8-dev, the version built in
 ../shared/firmware), PX4 v1.16 fixed-wing and multicopter. Numbers come from the firmware
 sources named beside them and from runs of the real SITL binaries here (docs/sitl.md lists
-both). The enums mirror MAVLink's values so that the emulation needs no pymavlink; only
-``*_io.py`` modules translate them to frames.
+both). Their parameter tables are in :mod:`sitl.firmware.param_tables`; MAVLink's numbers
+come from :mod:`protocols.wire.mavlink_ids`, so the emulation needs no pymavlink (only
+``*_io.py`` modules translate them to frames).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import Enum
 
 from protocols.wire.mavlink_ids import (
     Autopilot,
     Cmd,
+    DataStream,
     ModeFlag,
     Msg,
     Result,
     SystemState,
     VehicleType,
 )
+from sitl.firmware.param_tables import (
+    ARDUCOPTER_PARAMS,
+    ARDUPLANE_PARAMS,
+    PX4_FW_PARAMS,
+    PX4_MC_PARAMS,
+)
 from sitl.firmware.params import ParamSpec
-from sitl.firmware.params import ParamType as T
+
+# MAVLINK_MSG_ID_SET_MODE: ArduPilot acks the SET_MODE message with this as the command
+# (protocols.wire.mavlink_ids.Msg lists only the messages the SITL sends)
+SET_MODE_MSG_ID = 11
 
 # telemetry the stream scheduler may send periodically (the others are replies)
 STREAMABLE = (
@@ -71,6 +82,9 @@ class Mode:
     armable: bool = True
     # PX4: needs a stream of offboard setpoints / a mission / manual control to run
     needs: str = ""
+
+
+PX4_MAIN_AUTO, PX4_AUTO_MISSION = 4, 4  # px4_custom_mode.h: main mode AUTO, its sub mode
 
 
 def px4_mode(main: int, sub: int = 0) -> int:
@@ -136,27 +150,8 @@ PX4_MODES_COMMON = (
 )
 # a fixed-wing without stick input flies wings level and holds its altitude
 PX4_MODES_FW = tuple(
-    Mode(m.name, m.number, Nav.CRUISE, m.flags, m.armable, m.needs) if m.nav == Nav.DESCEND else m
-    for m in PX4_MODES_COMMON
+    replace(m, nav=Nav.CRUISE) if m.nav == Nav.DESCEND else m for m in PX4_MODES_COMMON
 )
-
-
-def _streams(prefix: str, rate: float, adsb: float, params: float) -> tuple[ParamSpec, ...]:
-    # ArduPilot 4.8 names the SRx_ stream-rate groups MAVn_ (measured: MAV1_* on SERIAL0)
-    names = (
-        "RAW_SENS",
-        "EXT_STAT",
-        "RC_CHAN",
-        "RAW_CTRL",
-        "POSITION",
-        "EXTRA1",
-        "EXTRA2",
-        "EXTRA3",
-    )
-    out = [ParamSpec(f"{prefix}{n}", rate, T.INT16, 0, 50) for n in names]
-    out.append(ParamSpec(f"{prefix}PARAMS", params, T.INT16, 0, 50))
-    out.append(ParamSpec(f"{prefix}ADSB", adsb, T.INT16, 0, 50))
-    return tuple(out)
 
 
 # which messages an ArduPilot stream group carries (GCS_MAVLink: STREAM_* entries; only the
@@ -170,131 +165,16 @@ ARDUPILOT_STREAM_GROUPS: dict[str, tuple[Msg, ...]] = {
 }
 # REQUEST_DATA_STREAM's MAV_DATA_STREAM ids -> ArduPilot groups (GCS_Common.cpp)
 DATA_STREAM_GROUPS: dict[int, tuple[str, ...]] = {
-    0: tuple(ARDUPILOT_STREAM_GROUPS),  # MAV_DATA_STREAM_ALL
-    1: ("RAW_SENS",),
-    2: ("EXT_STAT",),
-    3: ("RC_CHAN",),
-    4: ("RAW_CTRL",),
-    6: ("POSITION",),
-    10: ("EXTRA1",),
-    11: ("EXTRA2",),
-    12: ("EXTRA3",),
+    DataStream.ALL: tuple(ARDUPILOT_STREAM_GROUPS),
+    DataStream.RAW_SENSORS: ("RAW_SENS",),
+    DataStream.EXTENDED_STATUS: ("EXT_STAT",),
+    DataStream.RC_CHANNELS: ("RC_CHAN",),
+    DataStream.RAW_CONTROLLER: ("RAW_CTRL",),
+    DataStream.POSITION: ("POSITION",),
+    DataStream.EXTRA1: ("EXTRA1",),
+    DataStream.EXTRA2: ("EXTRA2",),
+    DataStream.EXTRA3: ("EXTRA3",),
 }
-
-_COMMON_AP = (
-    ParamSpec("MAV_SYSID", 1, T.INT16, 1, 255),
-    ParamSpec("MAV_GCS_SYSID", 255, T.INT16, 1, 255),
-    ParamSpec("BATT_MONITOR", 4, T.INT8, 0, 50),
-    ParamSpec("BATT_CAPACITY", 3300, T.INT32, 0, 1_000_000),
-    ParamSpec("ARMING_SKIPCHK", 0, T.INT32, 0, 2**31 - 1),
-    ParamSpec("INITIAL_MODE", 0, T.INT8, 0, 127),
-)
-
-ARDUPLANE_PARAMS = (
-    *_COMMON_AP,
-    *_streams("MAV1_", 1, 5, 10),
-    ParamSpec("AIRSPEED_CRUISE", 22.0, T.REAL32, 5, 100),
-    ParamSpec("AIRSPEED_MIN", 10, T.INT16, 5, 100),
-    ParamSpec("AIRSPEED_MAX", 30, T.INT16, 5, 100),
-    ParamSpec("AIRSPEED_STALL", 0.0, T.REAL32, 0, 100),
-    ParamSpec("ROLL_LIMIT_DEG", 65.0, T.REAL32, 0, 90),
-    ParamSpec("PTCH_LIM_MAX_DEG", 25.0, T.REAL32, 0, 90),
-    ParamSpec("PTCH_LIM_MIN_DEG", -20.0, T.REAL32, -90, 0),
-    ParamSpec("TECS_CLMB_MAX", 5.0, T.REAL32, 0.1, 20),
-    ParamSpec("TECS_SINK_MAX", 5.0, T.REAL32, 0, 20),
-    ParamSpec("TECS_SINK_MIN", 2.0, T.REAL32, 0.1, 10),
-    ParamSpec("TKOFF_ALT", 50, T.INT16, 0, 200),
-    ParamSpec("TKOFF_DIST", 200, T.INT16, 0, 30000),
-    ParamSpec("WP_LOITER_RAD", 80, T.INT16, -32767, 32767),
-    ParamSpec("WP_RADIUS", 50, T.INT16, 1, 32767),
-    ParamSpec("RTL_ALTITUDE", 100.0, T.REAL32, -1, 1000),
-    ParamSpec("RTL_RADIUS", 0, T.INT16, -32767, 32767),
-    ParamSpec("GUIDED_TIMEOUT", 3.0, T.REAL32, 0, 120),
-    ParamSpec("LAND_DISARMDELAY", 20, T.INT8, 0, 127),
-    ParamSpec("FS_SHORT_ACTN", 0, T.INT8, 0, 4),
-    ParamSpec("FS_LONG_ACTN", 0, T.INT8, 0, 4),
-    ParamSpec("FS_LONG_TIMEOUT", 5.0, T.REAL32, 1, 300),
-    ParamSpec("FS_GCS_ENABL", 0, T.INT8, 0, 2),
-    ParamSpec("THR_FAILSAFE", 1, T.INT8, 0, 2),
-    ParamSpec("THR_MAX", 100, T.INT8, 0, 100),
-    ParamSpec("Q_ENABLE", 0, T.INT8, 0, 2),
-)
-
-ARDUCOPTER_PARAMS = (
-    *_COMMON_AP,
-    *_streams("MAV1_", 0, 0, 0),
-    ParamSpec("WP_SPD", 10.0, T.REAL32, 0.1, 20),
-    ParamSpec("WP_SPD_UP", 2.5, T.REAL32, 0.1, 10),
-    ParamSpec("WP_SPD_DN", 1.5, T.REAL32, 0.1, 5),
-    ParamSpec("WP_ACC", 2.5, T.REAL32, 0.5, 5),
-    ParamSpec("WP_RADIUS_M", 2.0, T.REAL32, 0.05, 10),
-    ParamSpec("RTL_ALT_M", 15.0, T.REAL32, 0, 3000),
-    ParamSpec("RTL_SPEED_MS", 0.0, T.REAL32, 0, 20),
-    ParamSpec("RTL_LOIT_TIME", 5000, T.INT32, 0, 60000),
-    ParamSpec("LAND_SPD_MS", 0.5, T.REAL32, 0.3, 2),
-    ParamSpec("LAND_ALT_LOW_M", 10.0, T.REAL32, 1, 100),
-    ParamSpec("DISARM_DELAY", 10, T.INT8, 0, 127),
-    ParamSpec("GUID_TIMEOUT", 3.0, T.REAL32, 0.1, 5),
-    ParamSpec("GUID_OPTIONS", 0, T.INT32, 0, 2**31 - 1),
-    ParamSpec("FS_GCS_ENABLE", 0, T.INT8, 0, 7),
-    ParamSpec("FS_GCS_TIMEOUT", 5.0, T.REAL32, 2, 120),
-    ParamSpec("ATC_ANGLE_MAX", 30.0, T.REAL32, 10, 80),
-    ParamSpec("LOIT_SPEED_MS", 12.5, T.REAL32, 0.2, 35),
-)
-
-_COMMON_PX4 = (
-    ParamSpec("MAV_SYS_ID", 1, T.INT32, 1, 250),
-    ParamSpec("MAV_COMP_ID", 1, T.INT32, 1, 250),
-    ParamSpec("COM_OF_LOSS_T", 1.0, T.REAL32, 0, 60),
-    ParamSpec("COM_OBL_RC_ACT", 0, T.INT32, 0, 7),
-    ParamSpec("COM_FAIL_ACT_T", 5.0, T.REAL32, 0, 25),
-    ParamSpec("COM_DISARM_LAND", 2.0, T.REAL32, -1, 20),
-    ParamSpec("COM_RC_IN_MODE", 1, T.INT32, 0, 4),
-    ParamSpec("COM_ARM_WO_GPS", 1, T.INT32, 0, 2),
-    ParamSpec("NAV_RCL_ACT", 2, T.INT32, 0, 6),
-    ParamSpec("NAV_DLL_ACT", 0, T.INT32, 0, 6),
-    ParamSpec("NAV_LOITER_RAD", 80.0, T.REAL32, 25, 1000),
-)
-
-PX4_FW_PARAMS = (
-    *_COMMON_PX4,
-    ParamSpec("COM_DISARM_PRFLT", -1.0, T.REAL32, -1, 20),
-    ParamSpec("NAV_ACC_RAD", 10.0, T.REAL32, 0.05, 200),
-    ParamSpec("MIS_TAKEOFF_ALT", 25.0, T.REAL32, 0, 200),
-    ParamSpec("RTL_RETURN_ALT", 100.0, T.REAL32, 0, 150),
-    ParamSpec("RTL_DESCEND_ALT", 100.0, T.REAL32, 2, 500),
-    ParamSpec("RTL_LAND_DELAY", -1.0, T.REAL32, -1, 300),
-    ParamSpec("RTL_TYPE", 1, T.INT32, 0, 3),
-    ParamSpec("FW_AIRSPD_MIN", 10.0, T.REAL32, 0.5, 40),
-    ParamSpec("FW_AIRSPD_MAX", 20.0, T.REAL32, 0.5, 40),
-    ParamSpec("FW_AIRSPD_TRIM", 15.0, T.REAL32, 0.5, 40),
-    ParamSpec("FW_AIRSPD_STALL", 7.0, T.REAL32, 0.5, 40),
-    ParamSpec("FW_R_LIM", 50.0, T.REAL32, 35, 65),
-    ParamSpec("FW_P_LIM_MAX", 30.0, T.REAL32, 0, 60),
-    ParamSpec("FW_P_LIM_MIN", -30.0, T.REAL32, -60, 0),
-    ParamSpec("FW_T_CLMB_MAX", 5.0, T.REAL32, 1, 15),
-    ParamSpec("FW_T_SINK_MAX", 5.0, T.REAL32, 2, 15),
-    ParamSpec("FW_T_SINK_MIN", 2.0, T.REAL32, 1, 5),
-)
-
-PX4_MC_PARAMS = (
-    *_COMMON_PX4,
-    ParamSpec("COM_DISARM_PRFLT", 10.0, T.REAL32, -1, 20),
-    ParamSpec("NAV_ACC_RAD", 2.0, T.REAL32, 0.05, 200),
-    ParamSpec("MIS_TAKEOFF_ALT", 2.5, T.REAL32, 0, 200),
-    ParamSpec("RTL_RETURN_ALT", 30.0, T.REAL32, 0, 150),
-    ParamSpec("RTL_DESCEND_ALT", 10.0, T.REAL32, 2, 500),
-    ParamSpec("RTL_LAND_DELAY", 0.0, T.REAL32, -1, 300),
-    ParamSpec("RTL_TYPE", 0, T.INT32, 0, 3),
-    ParamSpec("MPC_XY_VEL_MAX", 12.0, T.REAL32, 0, 20),
-    ParamSpec("MPC_XY_CRUISE", 5.0, T.REAL32, 3, 20),
-    ParamSpec("MPC_Z_VEL_MAX_UP", 3.0, T.REAL32, 0.5, 8),
-    ParamSpec("MPC_Z_VEL_MAX_DN", 1.5, T.REAL32, 0.5, 4),
-    ParamSpec("MPC_ACC_HOR", 3.0, T.REAL32, 2, 15),
-    ParamSpec("MPC_LAND_SPEED", 0.7, T.REAL32, 0.6, 3),
-    ParamSpec("MPC_TKO_SPEED", 1.5, T.REAL32, 1, 5),
-    ParamSpec("MPC_TILTMAX_AIR", 45.0, T.REAL32, 20, 89),
-)
 
 # default telemetry per flavour, Hz (0: only on request). ArduPilot: the MAV1_* groups above
 # (ArduPlane 1 Hz each: measured ~0.9 Hz; ArduCopter 0: only HEARTBEAT until a client asks).
@@ -367,94 +247,74 @@ _PX4_VERSION = 17826047
 _PX4_HASH = bytes([0, 0, 0, 87, 145, 83, 163, 110])
 
 ARDUPLANE = Flavour(
-    "arduplane",
-    "arduplane",
-    "fixedwing",
-    Autopilot.ARDUPILOTMEGA,
-    VehicleType.FIXED_WING,
-    ARDUPLANE_MODES,
-    "INITIALISING",
-    "MANUAL",
-    "GUIDED",
-    ARDUPLANE_PARAMS,
-    "MAV_SYSID",
-    0.7,
-    SystemState.CALIBRATING,
-    _AP_VERSION,
-    62319,
-    _AP_HASH,
-    False,
-    Result.FAILED,
-    Result.DENIED,
-    11,
+    name="arduplane",
+    family="arduplane",
+    kind="fixedwing",
+    autopilot=Autopilot.ARDUPILOTMEGA,
+    vehicle_type=VehicleType.FIXED_WING,
+    modes=ARDUPLANE_MODES,
+    boot_mode="INITIALISING",
+    initial_mode="MANUAL",
+    guided_mode="GUIDED",
+    params=ARDUPLANE_PARAMS,
+    sysid_param="MAV_SYSID",
+    boot_s=0.7,
+    boot_state=SystemState.CALIBRATING,
+    flight_sw_version=_AP_VERSION,
+    capabilities=62319,
+    custom_version=_AP_HASH,
+    bytewise_params=False,
+    arm_refused=Result.FAILED,
+    unknown_interval=Result.DENIED,
+    ack_set_mode_msg_as=SET_MODE_MSG_ID,
 )
-ARDUCOPTER = Flavour(
-    "arducopter",
-    "arducopter",
-    "multicopter",
-    Autopilot.ARDUPILOTMEGA,
-    VehicleType.QUADROTOR,
-    ARDUCOPTER_MODES,
-    "STABILIZE",
-    "STABILIZE",
-    "GUIDED",
-    ARDUCOPTER_PARAMS,
-    "MAV_SYSID",
-    2.0,
-    SystemState.BOOT,
-    _AP_VERSION,
-    64495,
-    _AP_HASH,
-    False,
-    Result.FAILED,
-    Result.DENIED,
-    11,
+# ArduCopter: ArduPlane's identity and protocol answers, its own frame, modes and boot
+ARDUCOPTER = replace(
+    ARDUPLANE,
+    name="arducopter",
+    family="arducopter",
+    kind="multicopter",
+    vehicle_type=VehicleType.QUADROTOR,
+    modes=ARDUCOPTER_MODES,
+    boot_mode="STABILIZE",
+    initial_mode="STABILIZE",
+    params=ARDUCOPTER_PARAMS,
+    boot_s=2.0,
+    boot_state=SystemState.BOOT,
+    capabilities=64495,
 )
 PX4_FIXEDWING = Flavour(
-    "px4-fixedwing",
-    "px4",
-    "fixedwing",
-    Autopilot.PX4,
-    VehicleType.FIXED_WING,
-    PX4_MODES_FW,
-    "AUTO_LOITER",
-    "AUTO_LOITER",
-    "OFFBOARD",
-    PX4_FW_PARAMS,
-    "MAV_SYS_ID",
-    3.0,
-    SystemState.UNINIT,
-    _PX4_VERSION,
-    59647,
-    _PX4_HASH,
-    True,
-    Result.TEMPORARILY_REJECTED,
-    Result.FAILED,
-    int(Cmd.DO_SET_MODE),
-    dict(PX4_ONBOARD_RATES),
+    name="px4-fixedwing",
+    family="px4",
+    kind="fixedwing",
+    autopilot=Autopilot.PX4,
+    vehicle_type=VehicleType.FIXED_WING,
+    modes=PX4_MODES_FW,
+    boot_mode="AUTO_LOITER",
+    initial_mode="AUTO_LOITER",
+    guided_mode="OFFBOARD",
+    params=PX4_FW_PARAMS,
+    sysid_param="MAV_SYS_ID",
+    boot_s=3.0,
+    boot_state=SystemState.UNINIT,
+    flight_sw_version=_PX4_VERSION,
+    capabilities=59647,
+    custom_version=_PX4_HASH,
+    bytewise_params=True,
+    arm_refused=Result.TEMPORARILY_REJECTED,
+    unknown_interval=Result.FAILED,
+    ack_set_mode_msg_as=int(Cmd.DO_SET_MODE),
+    stream_rates=dict(PX4_ONBOARD_RATES),
 )
-PX4_MULTICOPTER = Flavour(
-    "px4-multicopter",
-    "px4",
-    "multicopter",
-    Autopilot.PX4,
-    VehicleType.QUADROTOR,
-    PX4_MODES_COMMON,
-    "AUTO_LOITER",
-    "AUTO_LOITER",
-    "OFFBOARD",
-    PX4_MC_PARAMS,
-    "MAV_SYS_ID",
-    3.0,
-    SystemState.UNINIT,
-    _PX4_VERSION,
-    59647,
-    _PX4_HASH,
-    True,
-    Result.TEMPORARILY_REJECTED,
-    Result.FAILED,
-    int(Cmd.DO_SET_MODE),
-    dict(PX4_ONBOARD_RATES),
+# the PX4 multicopter answers as the fixed-wing does (same build)
+PX4_MULTICOPTER = replace(
+    PX4_FIXEDWING,
+    name="px4-multicopter",
+    kind="multicopter",
+    vehicle_type=VehicleType.QUADROTOR,
+    modes=PX4_MODES_COMMON,
+    params=PX4_MC_PARAMS,
+    stream_rates=dict(PX4_ONBOARD_RATES),
 )
 
 FLAVOURS = {f.name: f for f in (ARDUPLANE, ARDUCOPTER, PX4_FIXEDWING, PX4_MULTICOPTER)}

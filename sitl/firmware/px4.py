@@ -7,13 +7,13 @@ from __future__ import annotations
 import logging
 import math
 
+from protocols.wire.mavlink_ids import Cmd, Frame, ModeFlag, Result, Severity
 from sitl import models
-from sitl.firmware.autopilot import all_finite, as_int, enu_from_ned, rotate_body_to_ned
 from sitl.firmware.common import (
     LOCAL_FRAMES,
     FixedWingMixin,
 )
-from sitl.firmware.flavours import Cmd, Frame, Mode, ModeFlag, Nav, Result, Severity, px4_mode
+from sitl.firmware.flavours import PX4_AUTO_MISSION, PX4_MAIN_AUTO, Mode, Nav, px4_mode
 from sitl.firmware.px4_response import (
     PX4_SIH,
     fw_flown_airspeed,
@@ -30,6 +30,10 @@ from sitl.firmware.requests import (
     CommandRequest,
     PositionTarget,
     SetModeRequest,
+    all_finite,
+    as_int,
+    enu_from_ned,
+    rotate_body_to_ned,
 )
 
 log = logging.getLogger(__name__)
@@ -38,8 +42,7 @@ log = logging.getLogger(__name__)
 class PX4(FixedWingMixin):
     """PX4 v1.16, fixed-wing or multicopter (Commander, navigator and offboard rules)."""
 
-    def __init__(self, *args: object, **kwargs: object) -> None:
-        super().__init__(*args, **kwargs)  # type: ignore[arg-type]
+    def _init_family(self) -> None:
         self.fw = self.flavour.fixed_wing
         if self.fw:
             self._fw_init()
@@ -92,10 +95,10 @@ class PX4(FixedWingMixin):
         if not as_int(p[0], 0) & ModeFlag.CUSTOM_MODE_ENABLED:
             return Result.ACCEPTED  # Commander ignores non-custom modes (no change)
         main, sub = as_int(p[1]), as_int(p[2], 0)
-        if main == 4 and sub == 0:
-            sub = 4  # AUTO without a sub mode: MISSION
+        if main == PX4_MAIN_AUTO and sub == 0:
+            sub = PX4_AUTO_MISSION  # AUTO without a sub mode: MISSION
         return self.request_mode(
-            self.flavour.mode_by_number(px4_mode(main, sub if main == 4 else 0)), now_s
+            self.flavour.mode_by_number(px4_mode(main, sub if main == PX4_MAIN_AUTO else 0)), now_s
         )
 
     def _set_mode_message(self, req: SetModeRequest, now_s: float) -> Result:
@@ -184,8 +187,7 @@ class PX4(FixedWingMixin):
                 if z <= min(ret_alt, desc_alt) + 0.5:
                     stage["k"], stage["t"] = 3, now_s
             if stage["k"] == 3 and delay >= 0 and now_s - stage["t"] >= delay:
-                self.swarm.land(self.i)
-                self._guide = None
+                self._touch_down()
 
         self._guide = guide
 

@@ -1,6 +1,7 @@
 """The typed requests and replies an emulated autopilot handles (what ``mavlink_io`` decodes
-from and encodes to MAVLink), its configuration and small frame helpers (split from
-:mod:`sitl.firmware.autopilot`, which re-exports them)."""
+from and encodes to MAVLink), the stream-control protocol it talks to, the frame and
+type-mask groups of setpoints, and the helpers that read them (NED -> ENU, body -> NED,
+parameter floats as integers)."""
 
 from __future__ import annotations
 
@@ -8,14 +9,48 @@ import math
 from dataclasses import dataclass
 from typing import Protocol
 
-from sitl.firmware.flavours import (
-    Msg,
-    Result,
-    Severity,
-)
+from protocols.wire.mavlink_ids import AttitudeTargetTypemask, Frame, Msg, Result, Severity
+from protocols.wire.mavlink_ids import PositionTargetTypemask as _Mask
 from sitl.firmware.params import ParamValue
 
 FORCE_ARM_MAGIC = 21196.0  # MAV_CMD_COMPONENT_ARM_DISARM param2: skip checks
+# frames whose x, y are a latitude and longitude (ArduPilot's
+# mavlink_coordinate_frame_to_location_alt_frame takes exactly these)
+GLOBAL_FRAMES = frozenset(
+    (
+        Frame.GLOBAL,
+        Frame.GLOBAL_RELATIVE_ALT,
+        Frame.GLOBAL_INT,
+        Frame.GLOBAL_RELATIVE_ALT_INT,
+        Frame.GLOBAL_TERRAIN_ALT,
+        Frame.GLOBAL_TERRAIN_ALT_INT,
+    )
+)
+
+
+# ---------------------------------------------------------------- reading requests
+def enu_from_ned(v: tuple[float, float, float]) -> tuple[float, float, float]:
+    return (v[1], v[0], -v[2])
+
+
+def rotate_body_to_ned(
+    v: tuple[float, float, float], yaw_enu_rad: float
+) -> tuple[float, float, float]:
+    """Body (forward, right, down) -> NED by the yaw only (ArduCopter's rotate_body_frame_to_NE)."""
+    psi = math.pi / 2.0 - yaw_enu_rad  # compass yaw
+    c, s = math.cos(psi), math.sin(psi)
+    return (v[0] * c - v[1] * s, v[0] * s + v[1] * c, v[2])
+
+
+def all_finite(*values: float) -> bool:
+    return all(math.isfinite(v) for v in values)
+
+
+def as_int(value: float, default: int = -1) -> int:
+    """int(value) for a float parameter; ``default`` for NaN, infinities and huge values."""
+    if not math.isfinite(value) or abs(value) > 2**31:
+        return default
+    return int(value)
 
 
 # ---------------------------------------------------------------- requests (decoded MAVLink)
@@ -71,15 +106,17 @@ class PositionTarget:
 
     @property
     def global_frame(self) -> bool:
-        return self.pos_enu_m is not None or self.frame in (0, 3, 5, 6, 10, 11)
+        return self.pos_enu_m is not None or self.frame in GLOBAL_FRAMES
 
     def uses(self, bits: int) -> bool:
         """True if none of ``bits`` is set in type_mask (the field is not ignored)."""
         return not (self.type_mask & bits)
 
 
-POS_IGNORE, VEL_IGNORE, ACC_IGNORE = 0b111, 0b111000, 0b111000000
-FORCE_SET, YAW_IGNORE, YAW_RATE_IGNORE = 0b1000000000, 0b10000000000, 0b100000000000
+POS_IGNORE = _Mask.X_IGNORE | _Mask.Y_IGNORE | _Mask.Z_IGNORE
+VEL_IGNORE = _Mask.VX_IGNORE | _Mask.VY_IGNORE | _Mask.VZ_IGNORE
+ACC_IGNORE = _Mask.AX_IGNORE | _Mask.AY_IGNORE | _Mask.AZ_IGNORE
+FORCE_SET, YAW_IGNORE, YAW_RATE_IGNORE = _Mask.FORCE_SET, _Mask.YAW_IGNORE, _Mask.YAW_RATE_IGNORE
 
 
 @dataclass(frozen=True)
@@ -121,7 +158,7 @@ class AttitudeTarget:
     thrust: float
 
 
-ATTITUDE_IGNORE = 0b10000000  # ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
+ATTITUDE_IGNORE = AttitudeTargetTypemask.ATTITUDE_IGNORE
 
 
 Request = (

@@ -24,6 +24,7 @@ from skylane.capacity.study import (
     empirical,
     parse_periods,
 )
+from skylane.commands.options import path_option, shown
 
 
 def _load_link(path: Path) -> Link:
@@ -172,56 +173,35 @@ def _print(console: Console, cert: Certified, emp: Empirical, wall_s: float) -> 
 
 @click.command("capacity")
 @click.argument("file", type=click.Path(path_type=Path))
-@click.option(
+@shown(
     "--periods-s",
     default="1:40",
-    show_default=True,
     help="Entry periods T: START:STOP[:STEP] (stop included) or a,b,c.",
 )
-@click.option(
-    "--max-group",
-    type=click.IntRange(min=1),
-    default=16,
-    show_default=True,
-    help="Largest group M per entry.",
-)
-@click.option(
+@shown("--max-group", type=click.IntRange(min=1), default=16, help="Largest group M per entry.")
+@shown(
     "--entry-speed-error-mps",
     type=click.FloatRange(min=0.0),
     default=2.0,
-    show_default=True,
     help="Bound on |p - v_hat| of entrants (kappa = e^2 / 2).",
 )
-@click.option(
+@shown(
     "--hours",
     type=click.FloatRange(min=0.0, min_open=True),
     default=1.0,
-    show_default=True,
     help="Simulated hours per cell.",
 )
-@click.option(
+@shown(
     "--dt-s",
     type=click.FloatRange(min=0.0, min_open=True),
     default=0.5,
-    show_default=True,
     help="RK4 step of the simulation (best cells re-run at dt/2).",
 )
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the entries.")
-@click.option(
-    "--workers",
-    type=click.IntRange(min=1),
-    default=2,
-    show_default=True,
-    help="Worker processes for the simulation.",
-)
+@shown("--seed", type=int, default=0, help="Seed of the entries.")
+@shown("--workers", type=click.IntRange(min=1), default=2,
+       help="Worker processes for the simulation.")  # fmt: skip
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
-@click.option(
-    "--plot",
-    "plot_path",
-    type=click.Path(path_type=Path),
-    default=None,
-    help="Write a PNG of both curves and the paper's point.",
-)
+@path_option("--plot", "plot_path", help="Write a PNG of both curves and the paper's point.")
 def capacity(
     file: Path,
     periods_s: str,

@@ -7,8 +7,7 @@ from typing import Any
 
 import click
 
-from skylane.cli import UserError
-from skylane.commands.options import fault_config, fault_options
+from skylane.commands.options import CommandError, FaultFlags, fault_options
 
 
 @click.command(context_settings={"help_option_names": ["-h", "--help"]})
@@ -35,7 +34,7 @@ from skylane.commands.options import fault_config, fault_options
               help="Also fly a never-admitted rogue across the link from this time.")  # fmt: skip
 @click.option("--swap-at-s", type=float, default=None,
               help="Swap the protocol to v_hat = [15, 0, 0] at this simulated time.")  # fmt: skip
-@fault_options("Seed of the fault injection (default --seed).")
+@fault_options()
 def demo(
     minutes: float,
     speedup: float | None,
@@ -48,12 +47,7 @@ def demo(
     hosts: int,
     rogue_at_s: float | None,
     swap_at_s: float | None,
-    loss: float = 0.0,
-    delay_ms: float = 0.0,
-    jitter_ms: float = 0.0,
-    duplicate: float = 0.0,
-    reorder: float = 0.0,
-    fault_seed: int | None = None,
+    faults: FaultFlags,
 ) -> None:
     """Fly the paper's experiment: groups of M fixed-wings admitted every T seconds into the
     link, through a ground station, a SITL and one executor per vehicle over Zenoh and
@@ -64,11 +58,12 @@ def demo(
     in the SITL) and on the vehicle states each executor receives over Zenoh; delays are in
     simulated time. E.g. ``skylane demo --loss 0.2 --jitter-ms 50``."""
     from protocols import load_link
-    from skylane.demo.orchestrator import DEFAULT_LINK, DemoOptions, run
+    from skylane.demo.orchestrator import run
+    from skylane.demo.types import DEFAULT_LINK, DemoOptions
 
-    faults = fault_config(loss, delay_ms, jitter_ms, duplicate, reorder, fault_seed, seed)
-    if faults is not None and fast:
-        raise UserError(
+    fault_config = faults.config(default_seed=seed)
+    if fault_config is not None and fast:
+        raise CommandError(
             "--loss, --delay-ms, --jitter-ms, --duplicate and --reorder act on the transports "
             "(UDP and Zenoh); --fast has none"
         )
@@ -86,12 +81,12 @@ def demo(
         link_path=link_path,
         rogue_at_s=rogue_at_s,
         swap_at_s=swap_at_s,
-        faults=faults,
+        faults=fault_config,
     )
     try:
         report = _run_with_progress(opts, run)
     except RuntimeError as exc:
-        raise UserError(f"demo failed: {exc}") from None
+        raise CommandError(f"demo failed: {exc}") from None
     ok = not report["violations"]
 
     def num(key: str, fmt: str = ".2f") -> str:
@@ -110,7 +105,7 @@ def demo(
         click.echo(fault_line(report["faults"]))
     click.echo(f"report: {out / 'report.md'}")
     if not ok:
-        raise UserError(f"{len(report['violations'])} C1-C3 violations (see {out}/report.md)")
+        raise CommandError(f"{len(report['violations'])} C1-C3 violations (see {out}/report.md)")
 
 
 def fault_line(f: dict[str, Any]) -> str:

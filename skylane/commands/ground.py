@@ -8,52 +8,52 @@ import logging
 import signal
 import threading
 import time
+from collections.abc import Callable
 from functools import partial
 from pathlib import Path
 from typing import Any
 
 import click
+import zenoh
 
 from ground.network import load_network_file, load_routes
 from ground.station import GroundStation, estimate_lambda_s
-from ground.zenoh_io import (
-    EndpointError,
-    GroundNode,
-    ZenohConfigError,
-    file_endpoints,
-    load_config_file,
-    open_session,
-    send_route,
-    send_swap,
-)
+from ground.zenoh_io import GroundNode, open_session, send_route, send_swap
 from protocols import Problem, ProtocolRejected, load_link
 from protocols.wire.keys import load_private_key
 from protocols.wire.signing import Signer
-from skylane.cli import UserError
+from protocols.wire.zenoh_config import ZenohSettings, build_config, config_endpoints
+from skylane.commands.options import (
+    DEFAULT_ZENOH_ENDPOINT,
+    CommandError,
+    F,
+    path_option,
+    shown,
+    zenoh_option,
+    zenoh_settings,
+)
 
 log = logging.getLogger("skylane.ground")
-DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 RELOAD_POLL_S = 1.0
 
 
-def _session(
-    listen: tuple[str, ...] = (), connect: tuple[str, ...] = (), config_file: Path | None = None
-) -> Any:
-    try:
-        return open_session(listen, connect, config_file)
-    except (EndpointError, ZenohConfigError) as exc:
-        raise UserError(str(exc)) from None
-
-
-def _zenoh_config_option(what: str) -> Any:
-    return click.option(
-        "--zenoh-config",
-        "zenoh_config",
-        type=click.Path(path_type=Path),
-        metavar="FILE",
-        help=f"Zenoh JSON5 config file (TLS, access control: docs/zenoh-security.md, "
+def _zenoh_config_option(what: str) -> Callable[[F], F]:
+    return zenoh_option(
+        "config",
+        f"Zenoh JSON5 config file (TLS, access control: docs/zenoh-security.md, "
         f"`skylane ground zenoh-security`); {what} Multicast scouting stays off.",
+        metavar="FILE",
     )
+
+
+def _shown_endpoints(settings: ZenohSettings) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """(listen, connect) the session uses, for the log line and the view: the options',
+    else the config file's."""
+    if settings.config_file is None:
+        return settings.listen, settings.connect
+    file_only = ZenohSettings(config_file=settings.config_file)
+    f_listen, f_connect = config_endpoints(build_config(file_only, zenoh).get_json)
+    return settings.listen or tuple(f_listen), settings.connect or tuple(f_connect)
 
 
 @click.group(
@@ -61,64 +61,56 @@ def _zenoh_config_option(what: str) -> Any:
     invoke_without_command=True,
     context_settings={"help_option_names": ["-h", "--help"]},
 )
-@click.option(
+@path_option(
     "--network",
     "network_path",
-    type=click.Path(dir_okay=False, path_type=Path),
+    dir_okay=False,
     metavar="FILE",
     help="Network file (skylane.network/1) or a single link file (skylane.link/1) to "
     "broadcast. Edit it while running and the ground publishes new versions of the links "
     "that changed (it checks the file's mtime every second, or on SIGHUP).",
 )
-@click.option(
-    "--zenoh-listen",
-    multiple=True,
+@zenoh_option(
+    "listen",
+    f"Zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable). Default "
+    f"{DEFAULT_ZENOH_ENDPOINT} when neither --zenoh-listen nor --zenoh-connect is given.",
     metavar="ENDPOINT",
-    help=f"Zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable). Default "
-    f"{DEFAULT_ENDPOINT} when neither --zenoh-listen nor --zenoh-connect is given.",
 )
-@click.option(
-    "--zenoh-connect",
-    multiple=True,
-    metavar="ENDPOINT",
-    help="Zenoh endpoint (a router or peer) to connect to, e.g. tcp/10.0.0.2:7447 "
+@zenoh_option(
+    "connect",
+    "Zenoh endpoint (a router or peer) to connect to, e.g. tcp/10.0.0.2:7447 "
     "(repeatable). Multicast scouting is off: peers are found only through these.",
+    metavar="ENDPOINT",
 )
-@click.option(
+@path_option(
     "--routes",
     "routes_path",
-    type=click.Path(dir_okay=False, path_type=Path),
+    dir_okay=False,
     metavar="FILE",
     help='JSON object {"vehicle": ["L1", "L2"], ...}: routes published on '
     "skylane/<net>/route/<vehicle> (more with `skylane ground route`).",
 )
-@click.option(
+@path_option(
     "--key",
     "key_path",
-    type=click.Path(dir_okay=False, path_type=Path),
+    dir_okay=False,
     metavar="KEYFILE",
     help="Ed25519 private key (skylane keys new): sign every protocol published "
     "(skylane.signed/1, docs/signing.md). Vehicles run with --trust DIR holding its .pub.",
 )
 @_zenoh_config_option(
     "its mode and endpoints apply unless --zenoh-listen / --zenoh-connect replace them "
-    f"(no default {DEFAULT_ENDPOINT} with a file)."
+    f"(no default {DEFAULT_ZENOH_ENDPOINT} with a file)."
 )
 @click.option("--no-view", is_flag=True, help="No live terminal view; log lines only.")
-@click.option(
+@shown(
     "--lambda-trials",
     default=16,
-    show_default=True,
     type=click.IntRange(1, 1000),
     help="Simulated trials per link for Prop. 1's lambda, estimated once at start.",
 )
-@click.option(
-    "--tick-s",
-    default=0.1,
-    show_default=True,
-    type=click.FloatRange(0.01, 1.0),
-    help="Monitor period, seconds (alerts come within about one period).",
-)
+@shown("--tick-s", default=0.1, type=click.FloatRange(0.01, 1.0),
+       help="Monitor period, seconds (alerts come within about one period).")  # fmt: skip
 @click.pass_context
 def ground(
     ctx: click.Context,
@@ -127,7 +119,7 @@ def ground(
     zenoh_connect: tuple[str, ...],
     routes_path: Path | None,
     key_path: Path | None,
-    zenoh_config: Path | None,
+    zenoh_config: str | None,
     no_view: bool,
     lambda_trials: int,
     tick_s: float,
@@ -140,41 +132,33 @@ def ground(
     if ctx.invoked_subcommand is not None:
         return
     if network_path is None:
-        raise UserError("ground: --network FILE is required (see skylane ground --help)")
+        raise CommandError("ground: --network FILE is required (see skylane ground --help)")
     network = load_network_file(network_path)
     routes = load_routes(routes_path, network) if routes_path is not None else {}
     signer = Signer(load_private_key(key_path)) if key_path is not None else None
-    if zenoh_config is None:
-        listen = zenoh_listen or (() if zenoh_connect else (DEFAULT_ENDPOINT,))
-        connect = zenoh_connect
-        session = _session(listen, connect)
-    else:
-        try:  # only to show the endpoints the file gives
-            f_listen, f_connect = file_endpoints(load_config_file(zenoh_config))
-        except ZenohConfigError as exc:
-            raise UserError(str(exc)) from None
-        listen, connect = zenoh_listen or tuple(f_listen), zenoh_connect or tuple(f_connect)
-        session = _session(zenoh_listen, zenoh_connect, zenoh_config)
-    try:
+    settings = zenoh_settings(
+        zenoh_connect, zenoh_listen, zenoh_config, default_listen=(DEFAULT_ZENOH_ENDPOINT,)
+    )
+    listen, connect = _shown_endpoints(settings)
+    with open_session(settings) as session:
         _run(
             network_path,
             network,
-            routes,
-            session,
-            listen,
-            connect,
-            not no_view,
-            lambda_trials,
-            tick_s,
-            signer,
+            routes=routes,
+            session=session,
+            listen=listen,
+            connect=connect,
+            view=not no_view,
+            lambda_trials=lambda_trials,
+            tick_s=tick_s,
+            signer=signer,
         )
-    finally:
-        session.close()
 
 
 def _run(
     network_path: Path,
     network: Any,
+    *,
     routes: dict[str, tuple[str, ...]],
     session: Any,
     listen: tuple[str, ...],
@@ -267,22 +251,55 @@ def _refused(reply: dict[str, Any], source: str) -> ProtocolRejected:
     return ProtocolRejected(problems, source)
 
 
+def _operator_options(f: F) -> F:
+    """``--zenoh-connect``, ``--zenoh-config`` and ``--timeout-s`` of the operator commands."""
+    for option in reversed([
+        zenoh_option("connect", "Where the running ground listens (repeatable). Default "
+                     f"{DEFAULT_ZENOH_ENDPOINT}.", metavar="ENDPOINT"),
+        _zenoh_config_option("e.g. an operator's TLS client config."),
+        shown("--timeout-s", default=5.0, help="How long to wait for it."),
+    ]):  # fmt: skip
+        f = option(f)
+    return f
+
+
+def _ask_ground(
+    zenoh_connect: tuple[str, ...],
+    zenoh_config: str | None,
+    ask: Callable[[Any], dict[str, Any] | None],
+    source: str,
+    silence: str,
+) -> dict[str, Any]:
+    """Open an operator's session, ``ask`` the running ground, and return its grant.
+
+    Raises
+    ------
+    CommandError
+        No ground answered (``silence`` says what was asked of whom).
+    ProtocolRejected
+        The ground refused, with every reason (``source`` names what it refused).
+    """
+    settings = zenoh_settings(
+        zenoh_connect, (), zenoh_config, default_connect=(DEFAULT_ZENOH_ENDPOINT,)
+    )
+    with open_session(settings) as session:
+        reply = ask(session)
+    if reply is None:
+        raise CommandError(silence)
+    if not reply.get("ok"):
+        raise _refused(reply, source)
+    return reply
+
+
 @ground.command("swap")
 @click.argument("link_id", metavar="LINK")
 @click.argument("file", type=click.Path(dir_okay=False, path_type=Path), metavar="FILE")
-@click.option(
-    "--zenoh-connect",
-    multiple=True,
-    metavar="ENDPOINT",
-    help=f"Where the running ground listens (repeatable). Default {DEFAULT_ENDPOINT}.",
-)
-@_zenoh_config_option("e.g. an operator's TLS client config.")
-@click.option("--timeout-s", default=5.0, show_default=True, help="How long to wait for it.")
+@_operator_options
 def swap(
     link_id: str,
     file: Path,
     zenoh_connect: tuple[str, ...],
-    zenoh_config: Path | None,
+    zenoh_config: str | None,
     timeout_s: float,
 ) -> None:
     """Replace LINK's protocol with the link document in FILE, on the running ground.
@@ -292,20 +309,15 @@ def swap(
     """
     link = load_link(file)
     if link.link_id != link_id:
-        raise UserError(f"{file}: link: is {link.link_id!r}, not {link_id!r}")
-    default = () if zenoh_config is not None else (DEFAULT_ENDPOINT,)
-    session = _session(connect=zenoh_connect or default, config_file=zenoh_config)
-    try:
-        reply = send_swap(session, link.network, link_id, file.read_bytes(), timeout_s)
-    finally:
-        session.close()
-    if reply is None:
-        raise UserError(
-            f"no ground station of {link.network!r} answered within {timeout_s:g} s "
-            f"(is `skylane ground` running and reachable?)"
-        )
-    if not reply.get("ok"):
-        raise _refused(reply, str(file))
+        raise CommandError(f"{file}: link: is {link.link_id!r}, not {link_id!r}")
+    reply = _ask_ground(
+        zenoh_connect,
+        zenoh_config,
+        lambda s: send_swap(s, link.network, link_id, file.read_bytes(), timeout_s),
+        str(file),
+        f"no ground station of {link.network!r} answered within {timeout_s:g} s "
+        f"(is `skylane ground` running and reachable?)",
+    )
     click.echo(f"{link_id}: version {reply.get('version')} published")
 
 
@@ -313,35 +325,25 @@ def swap(
 @click.argument("vehicle")
 @click.argument("links", metavar="L1,L2,...")
 @click.option("--net", "net", required=True, help="Network name (the <net> of the keys).")
-@click.option(
-    "--zenoh-connect",
-    multiple=True,
-    metavar="ENDPOINT",
-    help=f"Where the running ground listens (repeatable). Default {DEFAULT_ENDPOINT}.",
-)
-@_zenoh_config_option("e.g. an operator's TLS client config.")
-@click.option("--timeout-s", default=5.0, show_default=True, help="How long to wait for it.")
+@_operator_options
 def route(
     vehicle: str,
     links: str,
     net: str,
     zenoh_connect: tuple[str, ...],
-    zenoh_config: Path | None,
+    zenoh_config: str | None,
     timeout_s: float,
 ) -> None:
     """Assign VEHICLE the route L1,L2,... on the running ground, which publishes it on
     skylane/<net>/route/VEHICLE. Each link must be in the `next` of the one before."""
     ids = [x.strip() for x in links.split(",") if x.strip()]
-    default = () if zenoh_config is not None else (DEFAULT_ENDPOINT,)
-    session = _session(connect=zenoh_connect or default, config_file=zenoh_config)
-    try:
-        reply = send_route(session, net, vehicle, ids, timeout_s)
-    finally:
-        session.close()
-    if reply is None:
-        raise UserError(f"no ground station of {net!r} answered within {timeout_s:g} s")
-    if not reply.get("ok"):
-        raise _refused(reply, f"route {vehicle}")
+    _ask_ground(
+        zenoh_connect,
+        zenoh_config,
+        lambda s: send_route(s, net, vehicle, ids, timeout_s),
+        f"route {vehicle}",
+        f"no ground station of {net!r} answered within {timeout_s:g} s",
+    )
     click.echo(f"{vehicle}: route {','.join(ids)} published")
 
 
@@ -353,11 +355,11 @@ def _endpoint_host(endpoint: str) -> str:
 
 
 @ground.command("zenoh-security")
-@click.option(
+@path_option(
     "--out",
     "out_dir",
     required=True,
-    type=click.Path(file_okay=False, path_type=Path),
+    file_okay=False,
     metavar="DIR",
     help="Where to write the CA, the certificates and the configs.",
 )
@@ -401,13 +403,7 @@ def _endpoint_host(endpoint: str) -> str:
     metavar="NAME",
     help="An operator (skylane ground swap/route) the ACL trusts like the ground (repeatable).",
 )
-@click.option(
-    "--days",
-    default=365.0,
-    show_default=True,
-    type=click.FloatRange(min=0.01),
-    help="Certificate validity, days.",
-)
+@shown("--days", default=365.0, type=click.FloatRange(min=0.01), help="Certificate validity, days.")
 def zenoh_security(
     out_dir: Path,
     net: str,
@@ -429,9 +425,9 @@ def zenoh_security(
 
     for ep in (*listen, *connect):
         if not ep.startswith("tls/"):
-            raise UserError(f"{ep}: the secure configs use tls/HOST:PORT endpoints")
+            raise CommandError(f"{ep}: the secure configs use tls/HOST:PORT endpoints")
     if (out_dir / "ca.pem").exists():
-        raise UserError(
+        raise CommandError(
             f"{out_dir / 'ca.pem'} exists: choose an empty --out (a new CA would "
             "invalidate every certificate signed by the old one)"
         )
@@ -439,7 +435,7 @@ def zenoh_security(
     try:
         made = write_security_set(out_dir, net, listen, connect, vehicles, names, operators, days)
     except (ValueError, OSError) as exc:
-        raise UserError(str(exc)) from None
+        raise CommandError(str(exc)) from None
     click.echo(f"CA: {made.ca} (its key {made.ca_key}: keep it offline)")
     click.echo(f"ground: {made.ground_config} (certificate for {', '.join(names)})")
     for name, (_files, path) in made.vehicles.items():

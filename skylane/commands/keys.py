@@ -20,6 +20,7 @@ import click
 from protocols.wire.keys import KeyFileError, load_private_key, load_public_key, write_key_pair
 from protocols.wire.mavlink_signing import key_fingerprint, key_from_passphrase, write_mavlink_key
 from protocols.wire.signing import key_id_of
+from skylane.commands.options import path_option
 
 
 @click.group()
@@ -28,11 +29,11 @@ def keys() -> None:
 
 
 @keys.command("new")
-@click.option(
+@path_option(
     "--out",
     "out_dir",
     required=True,
-    type=click.Path(path_type=Path, file_okay=False),
+    file_okay=False,
     help="Directory for <key_id>.key (mode 0600) and <key_id>.pub; created if missing.",
 )
 def new(out_dir: Path) -> None:
@@ -55,11 +56,11 @@ def key_id(file: Path) -> None:
 
 
 @keys.command("mavlink-new")
-@click.option(
+@path_option(
     "--out",
     "out_file",
     required=True,
-    type=click.Path(path_type=Path, dir_okay=False),
+    dir_okay=False,
     help="The key file to create (64 hex digits, mode 0600); never overwritten.",
 )
 @click.option(

@@ -21,6 +21,7 @@ from protocols.control import entry, safety
 from protocols.control.lam import LambdaEstimate, estimate_lambda
 from protocols.document import frames
 from protocols.document.link import Link, Network
+from skylane.commands.options import shown
 
 DEFAULT_ENTRY_SPEED_ERROR_MPS = 2.0
 
@@ -70,22 +71,6 @@ class LinkReport:
         }
 
 
-def best_period(
-    kappa: float, gamma: float, c_star: float, lambda_s: float, max_period_s: float = 120.0
-) -> tuple[float, int, float]:
-    """The entry period T (0.1 s grid up to ``max_period_s``) that certifies the most sUAS/h.
-
-    Returns ``(T_s, M, per_hour)``; ``(nan, 0, 0.0)`` when no T certifies a single entry.
-    """
-    best = (float("nan"), 0, 0.0)
-    for period_s in np.arange(0.1, max_period_s + 1e-9, 0.1):
-        m = entry.m_max(kappa, gamma, c_star, lambda_s, float(period_s))
-        per_hour = m * 3600.0 / float(period_s)
-        if per_hour > best[2] + 1e-9:
-            best = (round(float(period_s), 1), m, per_hour)
-    return best
-
-
 def report_link(link: Link, *, trials: int, seed: int, entry_speed_error_mps: float) -> LinkReport:
     """Compute a :class:`LinkReport` (entry groups: speed error bound given, pairwise >= r*)."""
     constants = safety.safety_constants(link)
@@ -93,7 +78,7 @@ def report_link(link: Link, *, trials: int, seed: int, entry_speed_error_mps: fl
     kappa = 0.5 * entry_speed_error_mps**2  # entrants are inside the set A: no wall potential
     gamma = 0.0  # entrants are placed at least r* apart: no pair potential
     m = entry.m_max(kappa, gamma, constants.c_star, lam.max_s, link.entry_period_s)
-    best_t, best_m, best_rate = best_period(kappa, gamma, constants.c_star, lam.max_s)
+    best_t, best_m, best_rate = entry.best_period(kappa, gamma, constants.c_star, lam.max_s)
     return LinkReport(
         link=link,
         constants=constants,
@@ -228,21 +213,16 @@ def link() -> None:
 @link.command("check")
 @click.argument("file", type=click.Path(path_type=Path))
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of tables.")
-@click.option(
+@shown(
     "--trials",
     type=click.IntRange(min=1),
     default=64,
-    show_default=True,
     help="Randomised initial configurations for the lambda estimate (Prop. 1).",
 )
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the lambda trials.")
-@click.option(
-    "--entry-speed-error-mps",
-    type=click.FloatRange(min=0.0),
-    default=DEFAULT_ENTRY_SPEED_ERROR_MPS,
-    show_default=True,
-    help="Bound on |p - v_hat| of entering vehicles; kappa = 1/2 of its square.",
-)
+@shown("--seed", type=int, default=0, help="Seed of the lambda trials.")
+@shown("--entry-speed-error-mps", type=click.FloatRange(min=0.0),
+       default=DEFAULT_ENTRY_SPEED_ERROR_MPS,
+       help="Bound on |p - v_hat| of entering vehicles; kappa = 1/2 of its square.")  # fmt: skip
 def check(file: Path, as_json: bool, trials: int, seed: int, entry_speed_error_mps: float) -> None:
     """Validate FILE (a link or network document) and report its safety constants.
 

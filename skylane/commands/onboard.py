@@ -19,7 +19,7 @@ from typing import Any
 import click
 
 from onboard.types import AutopilotKind, ModeRequest
-from skylane.cli import UserError
+from skylane.commands.options import CommandError, zenoh_option
 
 ACTIONS = [m.value for m in ModeRequest if m is not ModeRequest.ENGAGE]
 KINDS = [k.value for k in AutopilotKind]
@@ -56,7 +56,7 @@ _CLOCK_KEYS = {"speedup", "clock"}
 
 def _toml_speedup(value: Any, where: str) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float) or not value >= 1.0:
-        raise UserError(f"{where}speedup: must be a number >= 1, got {value!r}")
+        raise CommandError(f"{where}speedup: must be a number >= 1, got {value!r}")
     return float(value)
 
 
@@ -65,12 +65,12 @@ def _from_toml(path: str) -> dict[str, Any]:
         with Path(path).open("rb") as f:
             doc = tomllib.load(f)
     except OSError as exc:
-        raise UserError(f"cannot read config {path}: {exc.strerror or exc}") from None
+        raise CommandError(f"cannot read config {path}: {exc.strerror or exc}") from None
     except tomllib.TOMLDecodeError as exc:
-        raise UserError(f"config {path} is not valid TOML: {exc}") from None
+        raise CommandError(f"config {path} is not valid TOML: {exc}") from None
     unknown = sorted(set(doc) - set(_KEYS) - _CLOCK_KEYS - {"config"})
     if unknown:
-        raise UserError(f"config {path}: unknown keys {unknown} (keys are the long flags)")
+        raise CommandError(f"config {path}: unknown keys {unknown} (keys are the long flags)")
     return doc
 
 
@@ -118,7 +118,7 @@ def _convert(key: str, value: Any, where: str) -> Any:
                 raise ValueError(f"must be one of {ACTIONS}")
             return ModeRequest(value)
     except (ValueError, TypeError) as exc:
-        raise UserError(f"{where}{key}: {exc}") from None
+        raise CommandError(f"{where}{key}: {exc}") from None
     raise AssertionError(field_name)  # pragma: no cover
 
 
@@ -129,11 +129,11 @@ def _convert(key: str, value: Any, where: str) -> Any:
 @click.option("--network", help="The network name (skylane/<network>/...).")
 @click.option("--route", help="Link ids to fly, in order: L1,L2,... (else from "
               "skylane/<net>/route/<vehicle>).")  # fmt: skip
-@click.option("--zenoh-connect", multiple=True, help="Zenoh endpoint to connect to, e.g. "
-              "tcp/10.0.0.1:7447 (repeatable). Multicast scouting is off.")  # fmt: skip
-@click.option("--zenoh-listen", multiple=True, help="Zenoh endpoint to listen on (repeatable).")
-@click.option("--zenoh-config", help="Zenoh JSON5 config file, e.g. a TLS client of the ground "
-              "(skylane ground zenoh-security, docs/zenoh-security.md); --zenoh-connect and "
+@zenoh_option("connect", "Zenoh endpoint to connect to, e.g. tcp/10.0.0.1:7447 (repeatable). "
+              "Multicast scouting is off.")  # fmt: skip
+@zenoh_option("listen", "Zenoh endpoint to listen on (repeatable).")
+@zenoh_option("config", "Zenoh JSON5 config file, e.g. a TLS client of the ground (skylane "
+              "ground zenoh-security, docs/zenoh-security.md); --zenoh-connect and "
               "--zenoh-listen replace its endpoints when given.")  # fmt: skip
 @click.option("--no-zenoh", is_flag=True, default=None, help="Run without Zenoh (protocols "
               "from --protocol files, no state published).")  # fmt: skip
@@ -200,7 +200,7 @@ def onboard(
     if clock_kind is None:
         clock_kind = toml.get("clock", "wall")
         if clock_kind not in ("wall", "autopilot"):
-            raise UserError(f"config {config_path}: clock: must be 'wall' or 'autopilot'")
+            raise CommandError(f"config {config_path}: clock: must be 'wall' or 'autopilot'")
     for name, value in flags.items():
         key = name.replace("_", "-")
         if value is None or value == ():
@@ -208,17 +208,15 @@ def onboard(
         values[_KEYS[key][0]] = _convert(key, value, "--")
     missing = [k for k in ("mavlink", "vehicle", "network") if k not in values]
     if missing:
-        raise UserError(f"missing {', '.join('--' + m for m in missing)} (flag or config key)")
-    from onboard.runner import RunnerConfig  # the executor and its deps only when running
+        raise CommandError(f"missing {', '.join('--' + m for m in missing)} (flag or config key)")
+    from onboard.config import RunnerConfig, zenoh_settings  # the executor only when running
 
     cfg = RunnerConfig(**values)
     if cfg.zenoh and cfg.zenoh_config is not None:
-        from onboard.zenoh_io import ZenohConfigError, make_config
+        from onboard.zenoh_io import session_config
 
-        try:  # a bad file is one line now, not after the autopilot's first HEARTBEAT
-            make_config(cfg.zenoh_connect, cfg.zenoh_listen, cfg.zenoh_config)
-        except ZenohConfigError as exc:
-            raise UserError(str(exc)) from None
+        # a bad file is one line now, not after the autopilot's first HEARTBEAT
+        session_config(zenoh_settings(cfg))
     asyncio.run(_main(cfg, speedup, clock_kind))
 
 
@@ -240,7 +238,7 @@ def autopilot_clock(speedup: float, rate_hz: float) -> tuple[Any, Callable[[], f
 
 
 async def _main(cfg: Any, speedup: float = 1.0, clock_kind: str = "wall") -> None:
-    from onboard.runner import start
+    from onboard.startup import start
 
     ap_clock = None
     if clock_kind == "autopilot":

@@ -1,22 +1,141 @@
-"""Fault-injection options shared by ``skylane sitl`` and ``skylane demo``.
+"""What several ``skylane`` commands share: the click-side error, the Zenoh endpoint and
+config options, the fault-injection flags, and the two shapes most options take.
 
-The flags build a :class:`protocols.wire.faults.FaultConfig`; click's ranges turn a bad value
-(``--loss 1.5``) into one line and exit 2 before anything starts.
+A leaf: it imports click and ``protocols`` only, so that every command module (and
+:mod:`skylane.cli`) can import it without a cycle.
+
+- :class:`CommandError`: an error a command finds itself; one ``skylane: ...`` line and exit
+  status 2, also under click's own runner.
+- :func:`zenoh_option` and :func:`zenoh_settings`: ``--zenoh-connect``, ``--zenoh-listen``,
+  ``--zenoh-config`` as ``ground``, its operator commands and ``onboard`` take them, and the
+  :class:`protocols.wire.zenoh_config.ZenohSettings` they make.
+- :func:`fault_options`: ``--loss --delay-ms --jitter-ms --duplicate --reorder
+  --fault-seed`` of ``sitl`` and ``demo``, handed to the command as one :class:`FaultFlags`;
+  click's ranges turn a bad value (``--loss 1.5``) into one line and exit 2 before anything
+  starts.
+- :func:`shown` (an option whose default the help shows) and :func:`path_option`.
 """
 
 from __future__ import annotations
 
+import functools
 import math
-from collections.abc import Callable
-from typing import Any, TypeVar
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any, Literal, TypeVar, cast
 
 import click
 
+from protocols.errors import UserError
 from protocols.wire.faults import FaultConfig
+from protocols.wire.zenoh_config import ZenohSettings
 
 F = TypeVar("F", bound=Callable[..., Any])
 
-FAULT_PARAMS = ("loss", "delay_ms", "jitter_ms", "duplicate", "reorder", "fault_seed")
+#: where ``skylane ground`` listens, and its operator commands connect, by default
+DEFAULT_ZENOH_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+class CommandError(UserError, click.ClickException):
+    """An error the user caused, found by a command: ``skylane: MESSAGE``, exit status 2.
+
+    A :class:`protocols.errors.UserError` like every other; it is also a click exception so
+    that click's own runner (``CliRunner``, standalone mode) prints it as one line too.
+    """
+
+    exit_code = 2
+
+    def __init__(self, message: str) -> None:
+        click.ClickException.__init__(self, message)
+
+    def show(self, file: Any = None) -> None:
+        click.echo(f"skylane: {self.format_message()}", err=True)
+
+
+# ------------------------------------------------------------------------- option shapes
+def shown(*decls: str, default: Any, help: str, type: Any = None) -> Callable[[F], F]:
+    """A click option whose default ``--help`` shows (``[default: 2.0]``)."""
+    return click.option(*decls, type=type, default=default, show_default=True, help=help)
+
+
+def path_option(
+    *decls: str,
+    help: str,
+    required: bool = False,
+    file_okay: bool = True,
+    dir_okay: bool = True,
+    metavar: str | None = None,
+) -> Callable[[F], F]:
+    """A click option that names a file or directory (a :class:`pathlib.Path`)."""
+    path = click.Path(path_type=Path, file_okay=file_okay, dir_okay=dir_okay)
+    return click.option(*decls, required=required, type=path, metavar=metavar, help=help)
+
+
+# --------------------------------------------------------------------------------- Zenoh
+ZenohOption = Literal["connect", "listen", "config"]
+
+
+def zenoh_option(which: ZenohOption, help: str, *, metavar: str | None = None) -> Callable[[F], F]:
+    """``--zenoh-connect`` / ``--zenoh-listen`` (repeatable) or ``--zenoh-config``.
+
+    The parameters are ``zenoh_connect``, ``zenoh_listen`` (tuples of str) and
+    ``zenoh_config``; :func:`zenoh_settings` turns them into one ``ZenohSettings``.
+    ``metavar`` None keeps click's (``TEXT``, ``FILE``).
+    """
+    if which == "config":
+        # a str, not a Path: onboard takes it from a TOML file too, as a str
+        return click.option("--zenoh-config", "zenoh_config", metavar=metavar, help=help)
+    return click.option(f"--zenoh-{which}", multiple=True, metavar=metavar, help=help)
+
+
+def zenoh_settings(
+    connect: Sequence[str] = (),
+    listen: Sequence[str] = (),
+    config_file: str | Path | None = None,
+    *,
+    default_connect: Sequence[str] = (),
+    default_listen: Sequence[str] = (),
+) -> ZenohSettings:
+    """The session the Zenoh options ask for.
+
+    With neither an endpoint nor a config file the command's defaults apply (``skylane
+    ground`` listens on :data:`DEFAULT_ZENOH_ENDPOINT`, its operator commands connect to it);
+    with a file its endpoints stand unless endpoints are given (see
+    :func:`protocols.wire.zenoh_config.build_config`).
+
+    Raises
+    ------
+    protocols.wire.endpoints.EndpointError
+        An endpoint that does not read ``PROTOCOL/ADDRESS``.
+    """
+    if not connect and not listen and config_file is None:
+        connect, listen = default_connect, default_listen
+    return ZenohSettings(
+        connect=tuple(connect),
+        listen=tuple(listen),
+        config_file=None if config_file is None else str(config_file),
+    )
+
+
+# -------------------------------------------------------------------------------- faults
+@dataclass(frozen=True)
+class FaultFlags:
+    """The fault-injection flags as given: the model, and ``--fault-seed`` (None: unset)."""
+
+    model: FaultConfig
+    fault_seed: int | None = None
+
+    def config(self, default_seed: int) -> FaultConfig | None:
+        """The fault model the flags ask for (seeded by ``--fault-seed``, else
+        ``default_seed``), or None when they ask for a perfect link."""
+        seed = default_seed if self.fault_seed is None else self.fault_seed
+        cfg = replace(self.model, seed=seed % 2**63)
+        return cfg if cfg.active else None
+
+
+#: the flags that set a FaultConfig field of the same name
+FAULT_FIELDS = ("loss", "delay_ms", "jitter_ms", "duplicate", "reorder")
 
 
 def _finite(ctx: click.Context, param: click.Parameter, value: float) -> float:
@@ -25,8 +144,11 @@ def _finite(ctx: click.Context, param: click.Parameter, value: float) -> float:
     return value
 
 
-def fault_options(seed_help: str) -> Callable[[F], F]:
-    """The ``--loss --delay-ms --jitter-ms --duplicate --reorder --fault-seed`` options."""
+def fault_options(
+    seed_help: str = "Seed of the fault injection (default --seed).",
+) -> Callable[[F], F]:
+    """The ``--loss --delay-ms --jitter-ms --duplicate --reorder --fault-seed`` options,
+    given to the command as one keyword argument ``faults``, a :class:`FaultFlags`."""
     prob = click.FloatRange(0.0, 1.0)
     ms = click.FloatRange(0.0, 10_000.0)
     options = [
@@ -47,23 +169,15 @@ def fault_options(seed_help: str) -> Callable[[F], F]:
     ]  # fmt: skip
 
     def wrap(f: F) -> F:
+        @functools.wraps(f)
+        def command(*args: Any, **kwargs: Any) -> Any:
+            model = FaultConfig(**{name: kwargs.pop(name) for name in FAULT_FIELDS})
+            flags = FaultFlags(model=model, fault_seed=kwargs.pop("fault_seed"))
+            return f(*args, faults=flags, **kwargs)
+
+        g = cast(F, command)
         for option in reversed(options):
-            f = option(f)
-        return f
+            g = option(g)
+        return g
 
     return wrap
-
-
-def fault_config(
-    loss: float,
-    delay_ms: float,
-    jitter_ms: float,
-    duplicate: float,
-    reorder: float,
-    fault_seed: int | None,
-    default_seed: int,
-) -> FaultConfig | None:
-    """The configuration of the flags, or None when they ask for a perfect link."""
-    seed = default_seed if fault_seed is None else fault_seed
-    cfg = FaultConfig(loss, delay_ms, jitter_ms, duplicate, reorder, seed=seed % 2**63)
-    return cfg if cfg.active else None

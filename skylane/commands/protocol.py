@@ -16,7 +16,7 @@ from pathlib import Path
 import click
 
 from protocols.document.loader import load_link
-from protocols.errors import Problem, ProtocolRejected
+from protocols.errors import read_document
 from protocols.wire.keys import TrustStore, load_private_key
 from protocols.wire.signing import (
     DEFAULT_SKEW_S,
@@ -27,7 +27,7 @@ from protocols.wire.signing import (
     sign_document,
     verify_envelope,
 )
-from skylane.cli import UserError
+from skylane.commands.options import CommandError, path_option, shown
 
 
 @click.group()
@@ -44,24 +44,14 @@ def _utc(t_s: float) -> str:
 
 @protocol.command("sign")
 @click.argument("file", type=click.Path(path_type=Path, dir_okay=False))
-@click.option(
-    "--key",
-    "key_file",
-    required=True,
-    type=click.Path(path_type=Path, dir_okay=False),
-    help="Private key file (from `skylane keys new`).",
-)
-@click.option(
-    "--out",
-    "out_file",
-    required=True,
-    type=click.Path(path_type=Path, dir_okay=False),
-    help="Where to write the signed envelope (replaced if it exists).",
-)
+@path_option("--key", "key_file", required=True, dir_okay=False,
+             help="Private key file (from `skylane keys new`).")  # fmt: skip
+@path_option("--out", "out_file", required=True, dir_okay=False,
+             help="Where to write the signed envelope (replaced if it exists).")  # fmt: skip
 def sign(file: Path, key_file: Path, out_file: Path) -> None:
     """Validate a skylane.link/1 FILE and write it signed to --out."""
     if out_file.resolve() == file.resolve():
-        raise UserError(f"--out {out_file} is the input file; write the signed copy elsewhere")
+        raise CommandError(f"--out {out_file} is the input file; write the signed copy elsewhere")
     link = load_link(file)
     private_key = load_private_key(key_file)
     data = canonical_json(sign_document(link.document, private_key, str(file))) + b"\n"
@@ -71,39 +61,17 @@ def sign(file: Path, key_file: Path, out_file: Path) -> None:
         tmp.replace(out_file)
     except OSError as exc:
         tmp.unlink(missing_ok=True)
-        raise UserError(f"cannot write {out_file}: {exc.strerror}") from None
+        raise CommandError(f"cannot write {out_file}: {exc.strerror}") from None
     key_id = key_id_of(private_key.public_key())
     click.echo(
         f"signed {link.network}/{link.link_id} v{link.version} with key {key_id} -> {out_file}"
     )
 
 
-def _read_signed(path: Path) -> bytes:
-    try:
-        with path.open("rb") as f:
-            data = f.read(MAX_ENVELOPE_BYTES + 1)  # never read a huge file whole
-            size = max(len(data), os.fstat(f.fileno()).st_size)
-    except FileNotFoundError:
-        raise ProtocolRejected([Problem("", "no such file")], str(path)) from None
-    except IsADirectoryError:
-        raise ProtocolRejected([Problem("", "is a directory, not a file")], str(path)) from None
-    except OSError as exc:
-        raise ProtocolRejected([Problem("", f"cannot read: {exc.strerror}")], str(path)) from None
-    if len(data) > MAX_ENVELOPE_BYTES:
-        reason = f"document is {size} bytes; the limit is {MAX_ENVELOPE_BYTES} bytes"
-        raise ProtocolRejected([Problem("", reason)], str(path))
-    return data
-
-
 @protocol.command("verify")
 @click.argument("signed", type=click.Path(path_type=Path, dir_okay=False))
-@click.option(
-    "--trust",
-    "trust_dir",
-    required=True,
-    type=click.Path(path_type=Path, file_okay=False),
-    help="Trust store: a directory of <key_id>.pub files.",
-)
+@path_option("--trust", "trust_dir", required=True, file_okay=False,
+             help="Trust store: a directory of <key_id>.pub files.")  # fmt: skip
 @click.option(
     "--flown-version",
     type=click.IntRange(min=0),
@@ -117,13 +85,8 @@ def _read_signed(path: Path) -> bytes:
     default=None,
     help="Check validity at this Unix time, s (default: this machine's clock).",
 )
-@click.option(
-    "--skew-s",
-    type=click.FloatRange(min=0.0),
-    default=DEFAULT_SKEW_S,
-    show_default=True,
-    help="How far valid_from may lie ahead of now, s.",
-)
+@shown("--skew-s", type=click.FloatRange(min=0.0), default=DEFAULT_SKEW_S,
+       help="How far valid_from may lie ahead of now, s.")  # fmt: skip
 def verify(
     signed: Path,
     trust_dir: Path,
@@ -136,7 +99,7 @@ def verify(
     for problem in store.problems:
         click.echo(f"skylane: warning: trust store: {problem}", err=True)
     now = time.time() if now_unix_s is None else now_unix_s
-    data = _read_signed(signed)
+    data = read_document(signed, MAX_ENVELOPE_BYTES)
     link = verify_envelope(
         data,
         store,

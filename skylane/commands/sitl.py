@@ -12,23 +12,16 @@ from typing import Any
 
 import click
 
+from protocols.wire.endpoints import parse_endpoint
 from protocols.wire.mavlink_signing import load_mavlink_key
+from sitl.config import ADSB_OFF, OBSTACLES_OFF, SitlConfig, SitlError, VehicleSpec
+from sitl.core import Sitl
 from sitl.firmware.autopilot import AutopilotConfig
 from sitl.firmware.flavours import Flavour, flavour_for
 from sitl.mavlink_io import Geodesy
 from sitl.sensors import ADSB_DEFAULT, OBSTACLE_DEFAULT, SensorConfig
-from sitl.server import (
-    ADSB_OFF,
-    OBSTACLES_OFF,
-    Sitl,
-    SitlConfig,
-    SitlError,
-    VehicleSpec,
-    parse_endpoint,
-    serve,
-)
-from skylane.cli import UserError
-from skylane.commands.options import fault_config, fault_options
+from sitl.serve_io import serve
+from skylane.commands.options import CommandError, FaultFlags, fault_options
 
 DEFAULT_HOME = "40.4144,-86.9290,180"  # Purdue University Airport (KLAF), m AMSL
 SPAWN_KEYS = {
@@ -292,7 +285,7 @@ def load_spawn(path: Path) -> list[Any]:
     "sends and drops unsigned, badly signed and replayed frames. Without it, signing starts "
     "when a client sends SETUP_SIGNING.",
 )
-@fault_options("Seed of the fault injection (default --seed).")
+@fault_options()
 def sitl(
     vehicles: int | None,
     autopilot: str,
@@ -306,13 +299,8 @@ def sitl(
     adsb: bool,
     obstacles: bool,
     prearm_delay: float,
-    mavlink_key_file: Path | None = None,
-    loss: float = 0.0,
-    delay_ms: float = 0.0,
-    jitter_ms: float = 0.0,
-    duplicate: float = 0.0,
-    reorder: float = 0.0,
-    fault_seed: int | None = None,
+    mavlink_key_file: Path | None,
+    faults: FaultFlags,
 ) -> None:
     """Kinematic SITL: MAVSDK, pymavlink and MAVProxy connect to it as to ArduPilot or PX4.
 
@@ -340,21 +328,20 @@ def sitl(
             ADSB_DEFAULT if adsb else ADSB_OFF,
             OBSTACLE_DEFAULT if obstacles else OBSTACLES_OFF,
         )
-        endpoint = parse_endpoint(mavlink_url, len(specs))
-        faults = fault_config(loss, delay_ms, jitter_ms, duplicate, reorder, fault_seed, seed)
+        endpoint = parse_endpoint(mavlink_url, vehicles=len(specs), allow_serial=False)
         key = load_mavlink_key(mavlink_key_file) if mavlink_key_file is not None else None
         config = SitlConfig(
-            geo,
-            specs,
+            home=geo,
+            vehicles=specs,
             seed=seed,
             autopilot=AutopilotConfig(prearm_delay_s=prearm_delay),
-            faults=faults,
+            faults=faults.config(default_seed=seed),
             mavlink_key=key,
         )
         core = Sitl(config, tlog_dir=tlog)
         asyncio.run(_run(core, endpoint, speedup))
     except (SitlError, ValueError) as exc:
-        raise UserError(str(exc)) from None
+        raise CommandError(str(exc)) from None
 
 
 async def _run(core: Sitl, endpoint: Any, speedup: float) -> None:

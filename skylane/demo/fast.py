@@ -15,41 +15,32 @@ from __future__ import annotations
 import json
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from ground.network import single_link_network
 from ground.station import GroundStation, estimate_lambda_s
-from onboard.autopilot.adapters import stream_requests
-from onboard.autopilot.mavlink_io import MavlinkLink, parse_endpoint
-from onboard.executor import Phase
-from onboard.runner import Runner, RunnerConfig, build_runner, envelope_param_names
-from onboard.types import Alert, NeighbourObservation, ProtocolOffer
+from onboard.config import RunnerConfig
+from onboard.ports import ZenohInbox
+from onboard.runner import Runner
+from onboard.state import Phase
+from onboard.types import AdmissionRequest, Alert, NeighbourObservation, ProtocolOffer
 from protocols.wire.state import VehicleState, decode
 from skylane.demo.hosts import at_fix, group_request, waiting_link
 from skylane.demo.plan import Plan
+from skylane.demo.types import Progress
 from skylane.demo.world import World, WorldSitl, sitl_config
+from skylane.lockstep import MEMORY_ENDPOINT, LockstepHarness
 
 STEP_S = 0.05  # executor step (the telemetry rate the executor asks for: 20 Hz)
 
 
-class _Pipe:
-    """The executor's UDP transport: frames queue up for the SITL."""
-
-    def __init__(self) -> None:
-        self.out: list[bytes] = []
-
-    def sendto(self, data: bytes, addr: Any = None) -> None:
-        self.out.append(bytes(data))
-
-    def close(self) -> None:
-        pass
-
-
 @dataclass
 class FakeZio:
-    """What :class:`onboard.zenoh_io.ZenohIO` gives a runner, delivered by the :class:`Bus`."""
+    """What :class:`onboard.zenoh_io.ZenohIO` gives a runner (an :class:`onboard.ports.ZenohPort`),
+    delivered by the :class:`Bus`."""
 
     bus: Bus
     vehicle: str
@@ -58,17 +49,15 @@ class FakeZio:
     route: tuple[str, ...] | None = None
     watched: set[str] = field(default_factory=set)
 
-    def drain(
-        self,
-    ) -> tuple[list[ProtocolOffer], list[NeighbourObservation], tuple[str, ...] | None, float]:
+    def drain(self) -> ZenohInbox:
         p, n, r = self.protocols, self.neighbours, self.route
         self.protocols, self.neighbours, self.route = [], [], None
-        return p, n, r, self.bus.now()
+        return ZenohInbox(p, n, r, self.bus.now())
 
     def granted(self, now_unix_s: float) -> frozenset[str]:
         return frozenset()
 
-    def watch_links(self, link_ids: Any) -> None:
+    def watch_links(self, link_ids: Sequence[str]) -> None:
         for lid in link_ids:
             if lid not in self.watched:
                 self.watched.add(lid)
@@ -83,7 +72,7 @@ class FakeZio:
              "vehicle": self.vehicle, "link": alert.link, "reason": alert.reason}
         )  # fmt: skip
 
-    def request_admission(self, request: Any) -> None:
+    def request_admission(self, request: AdmissionRequest) -> None:
         """Not used: the group's admission client asks (see skylane.demo.hosts)."""
 
 
@@ -146,13 +135,12 @@ class _Group:
 def run_fast(plan: Plan, out: Path, progress: Any = None) -> dict[str, Any]:
     """Run ``plan`` in lockstep; the same result dictionary as the transports mode."""
     t0_wall = time.monotonic()
-    inbox: list[list[bytes]] = [[] for _ in range(plan.n_sitl)]
-    sitl = WorldSitl(sitl_config(plan), sink=lambda i, data: inbox[i].append(data))
+    config = sitl_config(plan)
+    harness = LockstepHarness(lambda sink: WorldSitl(config, sink=sink), plan.epoch_unix_s)
+    sitl = harness.sitl
     world = World(plan, sitl)
     sitl.world = world
-
-    def now() -> float:
-        return plan.epoch_unix_s + sitl.time_s
+    now = harness.now
 
     link = plan.link
     station = GroundStation(
@@ -163,7 +151,6 @@ def run_fast(plan: Plan, out: Path, progress: Any = None) -> dict[str, Any]:
     )
     bus = Bus(plan, station, now)
     runners: dict[int, Runner] = {}
-    pipes: dict[int, _Pipe] = {}
     records: dict[str, dict[str, Any]] = {}
     done_at: dict[int, float] = {}
     groups: dict[int, _Group] = {}
@@ -174,32 +161,15 @@ def run_fast(plan: Plan, out: Path, progress: Any = None) -> dict[str, Any]:
     next_ground = 0.0
     swapped = None
 
-    def exchange() -> None:
-        for k, pipe in pipes.items():
-            frames, pipe.out = pipe.out, []
-            for data in frames:
-                sitl.receive(k, data)
-        for k in range(plan.n_sitl):
-            frames, inbox[k] = inbox[k], []
-            if k in runners or k in meeting:
-                mav = runners[k].mav if k in runners else meeting[k][1]
-                for data in frames:
-                    mav.feed(data, datagram=True)
-
-    meeting: dict[int, tuple[RunnerConfig, MavlinkLink, float]] = {}
-    asked: dict[int, float] = {}
+    meeting: dict[int, RunnerConfig] = {}
     while sitl.time_s < plan.duration_s - 1e-9:
         t = sitl.time_s
         while pending and pending[0].start_s <= t:  # an executor starts: meet its autopilot
             v = pending.pop(0)
-            rc = RunnerConfig(
-                mavlink="udpin://127.0.0.1:1", vehicle=v.vehicle, network=plan.network
+            harness.attach(v.index)
+            meeting[v.index] = RunnerConfig(
+                mavlink=MEMORY_ENDPOINT, vehicle=v.vehicle, network=plan.network
             )
-            mav = MavlinkLink(parse_endpoint(rc.mavlink), clock=now)
-            pipes[v.index] = _Pipe()
-            mav._transport = pipes[v.index]  # type: ignore[assignment]
-            mav.peer = ("sitl", v.index)
-            meeting[v.index] = (rc, mav, t)
             records[v.vehicle] = {
                 "vehicle": v.vehicle,
                 "phases": [],
@@ -208,22 +178,11 @@ def run_fast(plan: Plan, out: Path, progress: Any = None) -> dict[str, Any]:
                 "protocol_after_wall_s": None,
                 "failsafe": "",
             }
-        for k, (rc, mav, _) in list(meeting.items()):
-            mav.send_heartbeat()
-            st = mav.store.status
-            if st is None or st.kind is None:
-                continue
-            if k not in asked:  # what onboard.runner.start does once the autopilot answers
-                asked[k] = t
-                for req in stream_requests():
-                    mav.send_command(req)
-                for name in envelope_param_names(st.kind):
-                    mav.request_param(name)
-            names = envelope_param_names(st.kind)
-            if all(n in mav.store.params for n in names) or t - asked[k] > 3.0:
+        for k, rc in list(meeting.items()):
+            if harness.meet(k):  # what onboard.startup.start does once the autopilot answers
                 zio = FakeZio(bus, rc.vehicle)
                 bus.zios[rc.vehicle] = zio
-                r = build_runner(rc, mav, zio, clock=now)  # type: ignore[arg-type]
+                r = harness.runner(k, rc, zio)
                 r.config = replace(r.config, require_grant=True, **_no_own_admission(r))
                 if hasattr(r.state, "admission_asked_s"):
                     r.state = replace(r.state, admission_asked_s=now())
@@ -231,7 +190,7 @@ def run_fast(plan: Plan, out: Path, progress: Any = None) -> dict[str, Any]:
                 runners[k] = r
                 del meeting[k]
         sitl.advance(STEP_S)
-        exchange()
+        harness.exchange()
         for k, r in list(runners.items()):
             r.tick()
             rec = records[r.cfg.vehicle]
@@ -245,9 +204,10 @@ def run_fast(plan: Plan, out: Path, progress: Any = None) -> dict[str, Any]:
             if r.state.phase is Phase.EXITED:
                 done_at.setdefault(k, sitl.time_s)
                 if sitl.time_s - done_at[k] >= 2.0:
-                    del runners[k], pipes[k]
+                    del runners[k]
+                    harness.detach(k)
                     bus.zios.pop(r.cfg.vehicle, None)
-        exchange()
+        harness.exchange()
         for g in groups.values():
             _admission_step(plan, g, runners, bus, world, records, now)
         if sitl.time_s >= next_ground:
@@ -262,8 +222,6 @@ def run_fast(plan: Plan, out: Path, progress: Any = None) -> dict[str, Any]:
             bus.publish(pubs)
             swapped = json.loads(reply)
         if progress is not None and world.ticks % 250 == 0:
-            from skylane.demo.orchestrator import Progress
-
             tr = world.truth
             progress(Progress(sitl.time_s, plan.duration_s, time.monotonic() - t0_wall,
                               len(tr.entered), len(tr.exited), tr.bins[-1].inside if tr.bins else 0,

@@ -1,6 +1,6 @@
 """Executors of the demo: one :class:`onboard.runner.Runner` per vehicle, several per process.
 
-Each executor is exactly what ``skylane onboard`` runs (``onboard.runner.start``): its own
+Each executor is exactly what ``skylane onboard`` runs (``onboard.startup.start``): its own
 MAVLink connection (UDP to its SITL vehicle), its own Zenoh session (protocols, route,
 neighbour states in; its state and alerts out) and its own state machine; only the event
 loop (and the process) is shared. The clock is the SITL's simulated time
@@ -28,12 +28,15 @@ from typing import Any
 
 import numpy as np
 
-from onboard.executor import Phase
+from onboard.config import RunnerConfig
 from onboard.guidance import GuidanceConfig, entering_acceleration, own_in_link
-from onboard.runner import Runner, RunnerConfig, start
+from onboard.runner import Runner
+from onboard.startup import start
+from onboard.state import Phase
 from onboard.zenoh_io import ZenohIO
 from protocols import Link
 from protocols.wire import topics
+from protocols.wire.zenoh_config import ZenohSettings
 from skylane.demo.clock import SharedClock
 from skylane.demo.plan import Plan, VehiclePlan
 
@@ -216,7 +219,7 @@ class Host:
             max_rate_hz=50.0 * self.plan.speedup,
         )
         rec.started_wall_s = time.monotonic()
-        # onboard.runner.start, with the Zenoh session opened off the event loop: a peer's
+        # onboard.startup.start, with the Zenoh session opened off the event loop: a peer's
         # zenoh.open blocks for its scouting delay (0.5 s), which would starve the other
         # executors of this process of their telemetry for that long
         runner = await start(replace(cfg, zenoh=False), stack, clock=self.clock.now_unix_s)
@@ -226,7 +229,7 @@ class Host:
         zio = ZenohIO(
             cfg.network,
             cfg.vehicle,
-            connect=cfg.zenoh_connect,
+            settings=ZenohSettings(connect=cfg.zenoh_connect),
             clock=self.clock.now_unix_s,
             faults=self.plan.fault_config,
         )
@@ -281,7 +284,7 @@ class Host:
                     stop.set()
             await asyncio.sleep(POLL_WALL_S)
         self.active.pop(runner.cfg.vehicle, None)
-        if runner.zio is not None:
+        if isinstance(runner.zio, ZenohIO):
             counters = runner.zio.fault_counters()
             rec.zenoh_faults = None if counters is None else counters.to_document()
             rec.stale_states = runner.zio.stale_states

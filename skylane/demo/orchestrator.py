@@ -4,16 +4,19 @@ Transports mode (the default) runs, as separate OS processes on this machine:
 
 * ``ground``: :class:`ground.station.GroundStation` behind :class:`ground.zenoh_io.GroundNode`
   (broadcaster, admission, monitor) listening on ``tcp/127.0.0.1:<free port>``;
-* ``world``: the SITL (:class:`sitl.server.Sitl`, ArduPlane emulation, kinematic fixed-wings,
+* ``world``: the SITL (:class:`sitl.core.Sitl`, ArduPlane emulation, kinematic fixed-wings,
   ADS-B) served over UDP on 127.0.0.1 with the scenario's appear/park events
   (:mod:`skylane.demo.world`), which also records the ground truth and owns the shared
   simulated clock (:mod:`skylane.demo.clock`);
 * ``host0..hostH-1``: the executors, one :class:`onboard.runner.Runner` per vehicle, each with
   its own MAVLink socket, Zenoh session and state machine, several per process
   (:mod:`skylane.demo.hosts`);
-* ``rogue`` (optional): a plain pymavlink script flying one vehicle across the link.
+* ``rogue`` (optional): a plain pymavlink script flying one vehicle across the link
+  (:mod:`skylane.demo.rogue_io`).
 
-This process plans the run (:mod:`skylane.demo.plan`), starts them, shows progress, swaps
+Each is ``python -m skylane.demo.processes ROLE RUN_DIR ...`` (:mod:`skylane.demo.processes`).
+This process plans the run (:mod:`skylane.demo.plan`) from the options
+(:class:`skylane.demo.types.DemoOptions`), starts them, shows progress, swaps
 the protocol through the ground's operator channel if asked, and writes the report
 (:mod:`skylane.demo.report`). ``--fast`` runs the same pieces in one process in lockstep
 (:mod:`skylane.demo.fast`).
@@ -25,60 +28,32 @@ import contextlib
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from protocols.wire.faults import FaultConfig
+from ground.zenoh_io import open_session, send_swap
+from protocols.wire.zenoh_config import ZenohSettings
+from sitl.udp_io import free_udp_port_base
+from skylane.demo.clock import SharedClock, create
+from skylane.demo.fast import run_fast
 from skylane.demo.plan import Plan, make_plan
-
-ROOT = Path(__file__).resolve().parents[2]
-DEFAULT_LINK = ROOT / "examples" / "paper-link.json"
-
-
-@dataclass(frozen=True)
-class DemoOptions:
-    minutes: float = 10.0
-    speedup: float = 3.0
-    out: Path = Path("demo-out")
-    per_period: int = 2
-    period_s: float = 20.0
-    fast: bool = False
-    seed: int = 0
-    hosts: int = 2
-    link_path: Path = DEFAULT_LINK
-    rogue_at_s: float | None = None
-    swap_at_s: float | None = None
-    swap_v_hat_mps: tuple[float, float, float] = (15.0, 0.0, 0.0)
-    plots: bool = True
-    faults: FaultConfig | None = None  # --loss, --jitter-ms, ...: see skylane.commands.options
+from skylane.demo.report import write_report
+from skylane.demo.types import ROOT, DemoOptions, Progress, ProgressFn
 
 
-@dataclass
-class Progress:
-    """What the progress display shows (updated about 4 times per wall second)."""
-
-    sim_s: float
-    duration_s: float
-    wall_s: float
-    entered: int
-    exited: int
-    inside: int
-    violations: int
-    phase: str = "running"
-
-
-ProgressFn = Callable[[Progress], None]
+def _free_tcp_port(host: str = "127.0.0.1") -> int:
+    """A TCP port free on ``host`` right now (for the ground's Zenoh listener)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
 
 
 def build_plan(opts: DemoOptions, mode: str) -> Plan:
-    from sitl.udp_io import free_udp_port_base
-    from skylane.demo.rogue_io import free_tcp_port
-
     doc = json.loads(Path(opts.link_path).read_text())
     plan = make_plan(
         doc,
@@ -97,23 +72,17 @@ def build_plan(opts: DemoOptions, mode: str) -> Plan:
     )
     if mode == "fast":
         return plan
-    from dataclasses import replace
-
     return replace(
-        plan, mavlink_base_port=free_udp_port_base(plan.n_sitl), zenoh_port=free_tcp_port()
+        plan, mavlink_base_port=free_udp_port_base(plan.n_sitl), zenoh_port=_free_tcp_port()
     )
 
 
 def run(opts: DemoOptions, progress: ProgressFn | None = None) -> dict[str, Any]:
     """Run the demo and write the report into ``opts.out``; returns report.json's content."""
-    from skylane.demo.report import write_report
-
     out = Path(opts.out)
     out.mkdir(parents=True, exist_ok=True)
     wall0 = time.monotonic()
     if opts.fast:
-        from skylane.demo.fast import run_fast
-
         plan = build_plan(opts, "fast")
         results = run_fast(plan, out, progress)
     else:
@@ -172,8 +141,6 @@ class _Children:
 
 
 def run_transports(plan: Plan, run_dir: Path, progress: ProgressFn | None) -> dict[str, Any]:
-    from skylane.demo.clock import SharedClock, create
-
     run_dir.mkdir(parents=True, exist_ok=True)
     for stale in [*run_dir.glob("*"), *run_dir.glob("appear/*")]:
         if stale.is_file():
@@ -187,12 +154,11 @@ def run_transports(plan: Plan, run_dir: Path, progress: ProgressFn | None) -> di
     wall0 = time.monotonic()
     swapped: dict[str, Any] | None = None
     try:
-        names = ["ground"] + [f"host{h}" for h in range(plan.hosts)]
+        names = plan.process_names()
         kids.start("ground", "ground", str(run_dir))
         for h in range(plan.hosts):
             kids.start(f"host{h}", "host", str(run_dir), str(h))
         if plan.rogue is not None:
-            names.append("rogue")
             kids.start("rogue", "rogue", str(run_dir))
         kids.start("world", "world", str(run_dir), *names)
         deadline = time.monotonic() + 120.0
@@ -213,9 +179,16 @@ def run_transports(plan: Plan, run_dir: Path, progress: ProgressFn | None) -> di
             if progress is not None:
                 st = clock.status()
                 progress(
-                    Progress(sim, plan.duration_s, time.monotonic() - wall0, int(st[0]),
-                             int(st[1]), int(st[2]), int(st[4]))
-                )  # fmt: skip
+                    Progress(
+                        sim_s=sim,
+                        duration_s=plan.duration_s,
+                        wall_s=time.monotonic() - wall0,
+                        entered=int(st[0]),
+                        exited=int(st[1]),
+                        inside=int(st[2]),
+                        violations=int(st[4]),
+                    )
+                )
             time.sleep(0.25)
         kids.check()
         startup_s = t_ready - wall0
@@ -233,13 +206,8 @@ def run_transports(plan: Plan, run_dir: Path, progress: ProgressFn | None) -> di
 
 def _swap(plan: Plan) -> dict[str, Any]:
     """The operator's swap (what ``skylane ground swap`` sends) to v_hat of the plan."""
-    from ground.zenoh_io import open_session, send_swap
-
     doc = plan.swapped_doc()
     assert doc is not None
-    session = open_session(connect=[plan.zenoh_endpoint])
-    try:
+    with open_session(ZenohSettings(connect=(plan.zenoh_endpoint,))) as session:
         reply = send_swap(session, plan.network, plan.link_id, json.dumps(doc).encode(), 10.0)
-    finally:
-        session.close()
     return reply or {"ok": False, "problems": ["no answer from the ground"]}

@@ -119,6 +119,16 @@ class Plan:
     def n_sitl(self) -> int:
         return len(self.vehicles) + (1 if self.rogue is not None else 0)
 
+    def process_names(self) -> list[str]:
+        """The processes that beat the shared clock (all but the world), in the order of
+        their beat slots: ground, host0..hostH-1, rogue."""
+        rogue = ["rogue"] if self.rogue is not None else []
+        return ["ground", *(f"host{h}" for h in range(self.hosts)), *rogue]
+
+    def beat_slot(self, name: str) -> int:
+        """Beat slot of process ``name`` (``ground``, ``host<i>``, ``rogue``) in the clock."""
+        return self.process_names().index(name)
+
     @property
     def zenoh_endpoint(self) -> str:
         return f"tcp/127.0.0.1:{self.zenoh_port}"

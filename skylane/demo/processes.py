@@ -31,15 +31,6 @@ PACE_BUDGET_S = 0.15  # simulated s the SITL may run ahead of the slowest proces
 BEAT_WALL_S = 0.005
 
 
-def beat_slot(role: str, plan: Plan, index: int = 0) -> int:
-    """Beat slot of a process, in the order of the world's ``names`` argument."""
-    if role == "ground":
-        return 0
-    if role == "host":
-        return 1 + index
-    return 1 + plan.hosts  # rogue
-
-
 def _ready(run_dir: Path, name: str) -> None:
     (run_dir / f"ready.{name}").write_text(str(time.time()))
 
@@ -61,7 +52,7 @@ def _write(path: Path, doc: Any) -> None:
 
 # ------------------------------------------------------------------------------- world
 def world_main(run_dir: Path, names: list[str]) -> None:
-    from sitl.server import parse_endpoint
+    from protocols.wire.endpoints import parse_endpoint
     from skylane.demo.world import World, WorldSitl, sitl_config
 
     plan = Plan.read(run_dir / "plan.json")
@@ -97,11 +88,13 @@ def world_main(run_dir: Path, names: list[str]) -> None:
 
     world = World(plan, sitl, on_tick=on_tick, appear_source=appear_source)
     sitl.world = world
-    beats = len(names)  # ground, hosts, rogue: see beat_slot
+    beats = len(names)  # ground, hosts, rogue: see Plan.beat_slot
     paced = [0.0]
     # the SITL listens on every vehicle's port from the start (udpin); each executor sends
     # from an ephemeral port, so no port is bound late (and taken meanwhile)
-    endpoint = parse_endpoint(f"udpin://127.0.0.1:{plan.mavlink_base_port}", sitl.n)
+    endpoint = parse_endpoint(
+        f"udpin://127.0.0.1:{plan.mavlink_base_port}", vehicles=sitl.n, allow_serial=False
+    )
 
     async def main() -> Any:
         stop = asyncio.Event()
@@ -139,7 +132,7 @@ async def _serve_paced(
     beats: int,
     paced: list[float],
 ) -> Any:
-    """:func:`sitl.server.serve`'s real-time loop, held back to the slowest process.
+    """:func:`sitl.serve_io.serve`'s real-time loop, held back to the slowest process.
 
     Simulated time follows the wall clock x ``speedup`` but never runs more than
     PACE_BUDGET_S ahead of the slowest beat (the executors beat the time of the telemetry
@@ -147,17 +140,12 @@ async def _serve_paced(
     between them.
     """
     from sitl.clock import RealtimeClock
-    from sitl.server import ServeStats
-    from sitl.udp_io import fault_report, open_links
+    from sitl.serve_io import ServeStats, udp_attached
 
-    links = await open_links(
-        endpoint, sitl.n, sitl.receive, faults=sitl.config.faults, time_scale=speedup
-    )
-    sitl.sink = lambda i, data: links[i].send(data)
     stats = ServeStats()
-    rt = RealtimeClock(speedup, start_s=sitl.time_s)
-    wall0, tick = time.monotonic(), sitl.config.tick_s
-    try:
+    async with udp_attached(sitl, endpoint, speedup, stats):
+        rt = RealtimeClock(speedup, start_s=sitl.time_s)
+        wall0, tick = time.monotonic(), sitl.config.tick_s
         while not stop.is_set():
             target = rt.now_s()
             if target - sitl.time_s > 50 * tick:  # behind: let simulated time slip
@@ -179,11 +167,6 @@ async def _serve_paced(
                     await asyncio.wait_for(stop.wait(), timeout=delay)
             else:
                 await asyncio.sleep(0)
-    finally:
-        stats.faults = fault_report(links)
-        for link in links:
-            link.close()
-        sitl.close()
     stats.sim_s = sitl.time_s
     stats.wall_s = time.monotonic() - wall0
     return stats
@@ -194,6 +177,7 @@ def ground_main(run_dir: Path) -> None:
     from ground.network import load_network_file
     from ground.station import GroundStation, estimate_lambda_s
     from ground.zenoh_io import GroundNode, open_session
+    from protocols.wire.zenoh_config import ZenohSettings
 
     plan = Plan.read(run_dir / "plan.json")
     clock = SharedClock(run_dir / "clock.bin", plan.epoch_unix_s, plan.speedup)
@@ -230,29 +214,28 @@ def ground_main(run_dir: Path) -> None:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    session = open_session(listen=[plan.zenoh_endpoint])
-    try:
-        with GroundNode(station, session) as node:
-            sub = session.declare_subscriber(topics.alerts_selector(plan.network), on_alert)
-            _ready(run_dir, "ground")
-            next_s = 0.0
-            slot = beat_slot("ground", plan)
-            while not stop.is_set():
-                clock.beat(slot)
-                now = clock.sim_s()
-                if now < next_s:
-                    time.sleep(BEAT_WALL_S)
-                    continue
-                next_s = now + 0.1
-                node.step()
-                m = station.snapshot().links[0]
-                metrics.append(
-                    [round(now, 3), len(m.vehicles), m.min_separation_m, m.min_speed_mps,
-                     m.max_speed_mps, m.min_wall_distance_m, m.hamiltonian, m.version]
-                )  # fmt: skip
-            sub.undeclare()
-    finally:
-        session.close()
+    with (
+        open_session(ZenohSettings(listen=(plan.zenoh_endpoint,))) as session,
+        GroundNode(station, session) as node,
+    ):
+        sub = session.declare_subscriber(topics.alerts_selector(plan.network), on_alert)
+        _ready(run_dir, "ground")
+        next_s = 0.0
+        slot = plan.beat_slot("ground")
+        while not stop.is_set():
+            clock.beat(slot)
+            now = clock.sim_s()
+            if now < next_s:
+                time.sleep(BEAT_WALL_S)
+                continue
+            next_s = now + 0.1
+            node.step()
+            m = station.snapshot().links[0]
+            metrics.append(
+                [round(now, 3), len(m.vehicles), m.min_separation_m, m.min_speed_mps,
+                 m.max_speed_mps, m.min_wall_distance_m, m.hamiltonian, m.version]
+            )  # fmt: skip
+        sub.undeclare()
     with lock:
         doc = {
             "metric_columns": [
@@ -271,36 +254,36 @@ def ground_main(run_dir: Path) -> None:
 # ------------------------------------------------------------------------------- hosts
 def host_main(run_dir: Path, index: int) -> None:
     from ground.zenoh_io import open_session
+    from protocols.wire.zenoh_config import ZenohSettings
     from skylane.demo.hosts import Host
 
     plan = Plan.read(run_dir / "plan.json")
     clock = SharedClock(run_dir / "clock.bin", plan.epoch_unix_s, plan.speedup)
-    session = open_session(connect=[plan.zenoh_endpoint])
-    host = Host(plan, index, clock, session, run_dir)
+    with open_session(ZenohSettings(connect=(plan.zenoh_endpoint,))) as session:
+        host = Host(plan, index, clock, session, run_dir)
 
-    async def beat() -> None:
-        slot = beat_slot("host", plan, index)
-        while True:
-            clock.beat(slot, host.caught_up_s())
-            await asyncio.sleep(BEAT_WALL_S)
+        async def beat() -> None:
+            slot = plan.beat_slot(f"host{index}")
+            while True:
+                clock.beat(slot, host.caught_up_s())
+                await asyncio.sleep(BEAT_WALL_S)
 
-    async def main() -> None:
-        loop = asyncio.get_running_loop()
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, host.stop.set)
-        _ready(run_dir, f"host{index}")
-        beating = asyncio.create_task(beat())
+        async def main() -> None:
+            loop = asyncio.get_running_loop()
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                loop.add_signal_handler(sig, host.stop.set)
+            _ready(run_dir, f"host{index}")
+            beating = asyncio.create_task(beat())
+            try:
+                await host.run()
+                await host.stop.wait()  # keep beating until the end, or the SITL would wait
+            finally:
+                beating.cancel()
+
         try:
-            await host.run()
-            await host.stop.wait()  # keep beating until the end, or the SITL would wait
+            asyncio.run(main())
         finally:
-            beating.cancel()
-
-    try:
-        asyncio.run(main())
-    finally:
-        _write(run_dir / f"host{index}.json", host.document())
-        session.close()
+            _write(run_dir / f"host{index}.json", host.document())
 
 
 def main(argv: list[str] | None = None) -> int:

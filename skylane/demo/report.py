@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -301,6 +302,19 @@ def _fmt(x: Any, digits: int = 3) -> str:
     return str(x)
 
 
+#: the report's optional paragraphs: (key of report.json, its text from that value)
+_PARAGRAPHS: tuple[tuple[str, Callable[[Any], str]], ...] = (
+    ("late_joiner_max_s", lambda t: f"Every executor joined after the broadcast; the slowest "
+     f"had the protocol {t:.3f} s (wall) after its Zenoh session opened."),
+    ("rogue", lambda g: f"Rogue {g['vehicle']}: entered at {_fmt(g['entered_s'])} s, first "
+     f"rogue alert at {_fmt(g['first_alert_s'])} s (delay {_fmt(g['alert_delay_s'])} s); "
+     f"closest approach to another vehicle {_fmt(g['min_distance_to_others_m'])} m."),
+    ("swap", lambda s: f"Protocol swap at {s['at_s']:g} s to v_hat = {s['v_hat_mps']}: final "
+     f"speeds of the vehicles flying {s['settle_s']:g} s after it within "
+     f"{_fmt(s['max_error_mps'])} m/s of {s['target_speed_mps']:g}."),
+)  # fmt: skip
+
+
 def markdown(r: dict[str, Any], figures: list[str]) -> str:
     mon = r.get("monitor") or {}
     lines = [
@@ -331,28 +345,9 @@ def markdown(r: dict[str, Any], figures: list[str]) -> str:
         f"Violations: {len(r['violations'])}. Alerts: {len(r['alerts'])}.",
         "",
     ]
-    if r.get("late_joiner_max_s") is not None:
-        lines += [
-            f"Every executor joined after the broadcast; the slowest had the protocol "
-            f"{r['late_joiner_max_s']:.3f} s (wall) after its Zenoh session opened.",
-            "",
-        ]
-    if r.get("rogue"):
-        g = r["rogue"]
-        lines += [
-            f"Rogue {g['vehicle']}: entered at {_fmt(g['entered_s'])} s, first rogue alert at "
-            f"{_fmt(g['first_alert_s'])} s (delay {_fmt(g['alert_delay_s'])} s); closest "
-            f"approach to another vehicle {_fmt(g['min_distance_to_others_m'])} m.",
-            "",
-        ]
-    if r.get("swap"):
-        s = r["swap"]
-        lines += [
-            f"Protocol swap at {s['at_s']:g} s to v_hat = {s['v_hat_mps']}: final speeds of the "
-            f"vehicles flying {s['settle_s']:g} s after it within {_fmt(s['max_error_mps'])} m/s "
-            f"of {s['target_speed_mps']:g}.",
-            "",
-        ]
+    for key, paragraph in _PARAGRAPHS:
+        if r.get(key) is not None:
+            lines += [paragraph(r[key]), ""]
     if r.get("faults"):
         f = r["faults"]
         lines += [f"Fault injection: {f['config']} on the MAVLink path (the SITL's UDP edge, "

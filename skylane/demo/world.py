@@ -1,6 +1,6 @@
 """The demo's SITL side: the swarm's scenario events and the ground truth the report uses.
 
-:class:`World` wraps a :class:`sitl.server.Sitl` (the same core in both modes: served over
+:class:`World` wraps a :class:`sitl.core.Sitl` (the same core in both modes: served over
 UDP in real time, or stepped in lockstep by ``--fast``). After every physics tick it
 
 * makes due vehicles appear upstream (airborne, armed, CRUISE: wings level at |v_hat| until
@@ -24,11 +24,12 @@ from protocols import Link
 from protocols.control.energy import hamiltonian
 from protocols.document.frames import geodetic_to_link, ned_to_link_vectors
 from protocols.document.geometry import inside_tube
+from sitl.config import OBSTACLES_OFF, SitlConfig, VehicleSpec
+from sitl.core import Sitl
 from sitl.firmware.autopilot import AutopilotConfig
 from sitl.firmware.flavours import FLAVOURS
 from sitl.mavlink_io import Geodesy
 from sitl.sensors import ADSB_DEFAULT, SensorConfig
-from sitl.server import OBSTACLES_OFF, Sitl, SitlConfig, VehicleSpec
 from skylane.demo.plan import ADSB_RANGE_M, AIRFRAME_PARAMS, Plan
 
 _TOL = 1e-6

@@ -10,7 +10,8 @@ from typing import Any
 import pytest
 
 from protocols.wire.faults import FaultConfig
-from skylane.demo.orchestrator import DemoOptions, run
+from skylane.demo.orchestrator import run
+from skylane.demo.types import DemoOptions
 
 LOSS = 0.2
 

@@ -14,7 +14,8 @@ from typing import Any
 
 import pytest
 
-from skylane.demo.orchestrator import DemoOptions, run
+from skylane.demo.orchestrator import run
+from skylane.demo.types import DemoOptions
 
 SPEEDUP = 4.0
 

@@ -20,7 +20,7 @@ import json
 import socket
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,9 +32,10 @@ zenoh = pytest.importorskip("zenoh")
 from ground.network import load_network_file  # noqa: E402
 from ground.station import GroundStation  # noqa: E402
 from ground.zenoh_io import GroundNode, open_session, send_route  # noqa: E402
-from onboard.zenoh_io import ZenohIO, make_config  # noqa: E402
+from onboard.zenoh_io import ZenohIO, session_config  # noqa: E402
 from protocols.wire.keys import generate_private_key  # noqa: E402
 from protocols.wire.signing import Signer, key_id_of, open_envelope  # noqa: E402
+from protocols.wire.zenoh_config import ZenohSettings  # noqa: E402
 from skylane.cli import main  # noqa: E402
 from skylane.zenoh_security import (  # noqa: E402
     make_ca,
@@ -42,6 +43,7 @@ from skylane.zenoh_security import (  # noqa: E402
     vehicle_config,
     write_config,
 )
+from tests.kit.waiting import wait_for  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 NETWORK_FILE = ROOT / "examples" / "network-demo.json"
@@ -54,14 +56,6 @@ def free_port() -> int:
         s.bind(("127.0.0.1", 0))
         port: int = s.getsockname()[1]
         return port
-
-
-def wait_for(cond: Callable[[], bool], timeout_s: float = 10.0, what: str = "") -> None:
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-        time.sleep(0.01)
 
 
 @dataclass
@@ -104,7 +98,7 @@ def ground(pki: Pki) -> Iterator[Ground]:
         c_star_for=lambda link: 8.0,
         signer=Signer(key),
     )
-    session = open_session(config_file=pki.dir / "ground.json5")
+    session = open_session(ZenohSettings(config_file=pki.dir / "ground.json5"))
     heard: list[bytes] = []
     sub = session.declare_subscriber(
         f"skylane/{NET}/**", lambda s: heard.append(s.payload.to_bytes())
@@ -124,7 +118,7 @@ def ground(pki: Pki) -> Iterator[Ground]:
 
 
 def open_client(config: Path) -> Any:
-    return zenoh.open(make_config(config_file=str(config)))
+    return zenoh.open(session_config(ZenohSettings(config_file=str(config))))
 
 
 @pytest.fixture
@@ -163,7 +157,8 @@ class Inbox:
 
 def test_a_vehicle_gets_the_signed_protocols_over_mutual_tls(pki: Pki, ground: Ground) -> None:
     trusted = {key_id_of(ground.public_key): ground.public_key}
-    io = ZenohIO(NET, "uav1", clock=time.time, config_file=str(pki.dir / "uav1.json5"))
+    uav1_config = ZenohSettings(config_file=str(pki.dir / "uav1.json5"))
+    io = ZenohIO(NET, "uav1", clock=time.time, settings=uav1_config)
     offers: list[Any] = []
     with io:
         assert io.connected()
@@ -216,6 +211,21 @@ def _client_config(tmp: Path, name: str, pki: Pki, tls: dict[str, Any]) -> Path:
     return write_config(tmp / f"{name}.json5", conf)
 
 
+def _other_ca_tls(pki: Pki) -> dict[str, Any]:
+    """TLS settings of a client that trusts our CA but holds a certificate of another CA."""
+    return {
+        "root_ca_certificate": str(pki.dir / "ca.pem"),
+        "connect_certificate": str(pki.other_dir / "ground.pem"),
+        "connect_private_key": str(pki.other_dir / "ground.key"),
+        "enable_mtls": True,
+    }
+
+
+def _impostor_config(tmp: Path, pki: Pki) -> Path:
+    """A client config the ground must refuse: its certificate is of another CA."""
+    return _client_config(tmp, "impostor", pki, _other_ca_tls(pki))
+
+
 def test_only_a_certificate_of_the_ca_opens_a_session(
     pki: Pki, ground: Ground, tmp_path: Path
 ) -> None:
@@ -227,12 +237,7 @@ def test_only_a_certificate_of_the_ca_opens_a_session(
     ca = str(pki.dir / "ca.pem")
     bad = {
         "no-certificate": {"root_ca_certificate": ca, "enable_mtls": True},
-        "other-ca": {
-            "root_ca_certificate": ca,
-            "connect_certificate": str(pki.other_dir / "ground.pem"),
-            "connect_private_key": str(pki.other_dir / "ground.key"),
-            "enable_mtls": True,
-        },
+        "other-ca": _other_ca_tls(pki),
         "server-not-trusted": {  # the vehicle does not trust the ground's CA
             "root_ca_certificate": str(pki.other_dir / "ca.pem"),
             "connect_certificate": str(pki.dir / "uav1.pem"),
@@ -255,14 +260,8 @@ def test_only_a_certificate_of_the_ca_opens_a_session(
 
 def test_the_executor_says_so_in_one_line(pki: Pki, ground: Ground, tmp_path: Path) -> None:
     """What ``skylane onboard`` prints (skylane: <OSError>) when the ground refuses it."""
-    tls = {
-        "root_ca_certificate": str(pki.dir / "ca.pem"),
-        "connect_certificate": str(pki.other_dir / "ground.pem"),
-        "connect_private_key": str(pki.other_dir / "ground.key"),
-        "enable_mtls": True,
-    }
-    config = _client_config(tmp_path, "impostor", pki, tls)
-    io = ZenohIO(NET, "uav9", clock=time.time, config_file=str(config))
+    config = _impostor_config(tmp_path, pki)
+    io = ZenohIO(NET, "uav9", clock=time.time, settings=ZenohSettings(config_file=str(config)))
     with pytest.raises(OSError) as err:
         io.__enter__()
     text = str(err.value)
@@ -511,12 +510,13 @@ class Heartbeats:
 
 
 def test_the_executor_joins_the_ground_with_its_config(pki: Pki, ground: Ground) -> None:
-    """``onboard.runner.start`` with ``zenoh_config``: a TLS client whose connect endpoint
+    """``onboard.startup.start`` with ``zenoh_config``: a TLS client whose connect endpoint
     comes from the file, past the ACL: the ground then sees its liveliness token."""
     import asyncio
     import contextlib
 
-    from onboard.runner import RunnerConfig, start
+    from onboard.config import RunnerConfig
+    from onboard.startup import start
 
     port = free_port()
     cfg = RunnerConfig(
@@ -548,13 +548,7 @@ def test_the_executor_joins_the_ground_with_its_config(pki: Pki, ground: Ground)
 def test_skylane_onboard_refused_by_the_ground_is_one_line(
     pki: Pki, ground: Ground, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    tls = {
-        "root_ca_certificate": str(pki.dir / "ca.pem"),
-        "connect_certificate": str(pki.other_dir / "ground.pem"),
-        "connect_private_key": str(pki.other_dir / "ground.key"),
-        "enable_mtls": True,
-    }
-    config = _client_config(tmp_path, "impostor", pki, tls)
+    config = _impostor_config(tmp_path, pki)
     port = free_port()
     beats = Heartbeats(port)
     try:

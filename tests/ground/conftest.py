@@ -41,31 +41,29 @@ def running_ground(demo_network: Network) -> Iterator[RunningGround]:
 
     from ground.station import GroundStation
     from ground.zenoh_io import GroundNode, open_session
+    from protocols.wire.zenoh_config import ZenohSettings
 
     station = GroundStation(
         demo_network, clock=time.time, lambda_for=lambda link: 2.0, c_star_for=lambda link: 8.0
     )
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    session = open_session(listen=[endpoint])
     stop = threading.Event()
-    try:
-        with GroundNode(station, session) as node:
-            thread = threading.Thread(target=node.run, args=(stop, 0.05), daemon=True)
-            thread.start()
-            yield RunningGround(station, endpoint, session, node)
+    with open_session(ZenohSettings(listen=[endpoint])) as session:
+        try:
+            with GroundNode(station, session) as node:
+                thread = threading.Thread(target=node.run, args=(stop, 0.05), daemon=True)
+                thread.start()
+                yield RunningGround(station, endpoint, session, node)
+                stop.set()
+                thread.join(5.0)
+        finally:
             stop.set()
-            thread.join(5.0)
-    finally:
-        stop.set()
-        session.close()
 
 
 @pytest.fixture
 def client(running_ground: RunningGround) -> Iterator[Any]:
     from ground.zenoh_io import open_session
+    from protocols.wire.zenoh_config import ZenohSettings
 
-    session = open_session(connect=[running_ground.endpoint])
-    try:
+    with open_session(ZenohSettings(connect=[running_ground.endpoint])) as session:
         yield session
-    finally:
-        session.close()

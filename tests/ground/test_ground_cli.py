@@ -7,14 +7,14 @@ import json
 import os
 import signal
 import subprocess
-import sys
-import time
 from pathlib import Path
 
 import pytest
 from ground_testkit import EXAMPLES, free_port, paper_doc
 
 from skylane.cli import main
+from tests.kit.processes import skylane_process, stop
+from tests.kit.waiting import wait_for
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -112,6 +112,7 @@ def test_help_explains_every_option() -> None:
 def test_the_real_process_serves_reloads_and_stops_on_sigterm(tmp_path: Path) -> None:
     from ground.zenoh_io import open_session, query_json
     from protocols.wire import topics
+    from protocols.wire.zenoh_config import ZenohSettings
 
     network = tmp_path / "link.json"
     doc = paper_doc()
@@ -119,58 +120,33 @@ def test_the_real_process_serves_reloads_and_stops_on_sigterm(tmp_path: Path) ->
     routes = tmp_path / "routes.json"
     routes.write_text(json.dumps({"uav1": ["L1"]}))
     ep = f"tcp/127.0.0.1:{free_port()}"
-    cmd = [
-        sys.executable,
-        "-m",
-        "skylane",
-        "ground",
-        "--network",
-        str(network),
-        "--zenoh-listen",
-        ep,
-        "--no-view",
-        "--routes",
-        str(routes),
-        "--lambda-trials",
-        "1",
-    ]
-    proc = subprocess.Popen(
-        cmd,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
-    )
+    args = ["ground", "--network", str(network), "--zenoh-listen", ep, "--no-view"]
+    args += ["--routes", str(routes), "--lambda-trials", "1"]
     selector = topics.protocols_selector(doc["network"])
-    try:
-        session = open_session(connect=[ep])
-        try:
-            deadline = time.monotonic() + 40.0
-            got: list = []
-            while not got and time.monotonic() < deadline and proc.poll() is None:
-                got = query_json(session, selector, timeout_s=0.5)
-            assert [(d["link"], d["version"]) for _, d in got] == [("L1", 1)], proc.poll()
-            ((_, route),) = query_json(
-                session, topics.route_key(doc["network"], "uav1"), timeout_s=1.0
-            )
-            assert route["links"] == ["L1"]
-            # the operator edits the file: a new version goes out (mtime poll, or SIGHUP)
-            doc["v_hat_mps"] = [15, 0, 0]
-            network.write_text(json.dumps(doc))
-            proc.send_signal(signal.SIGHUP)
-            deadline = time.monotonic() + 10.0
-            latest: dict = {}
-            while latest.get("version") != 2 and time.monotonic() < deadline:
-                replies = query_json(session, selector, timeout_s=0.5)
-                latest = replies[0][1] if replies else {}
-            assert latest["version"] == 2 and latest["v_hat_mps"] == [15, 0, 0]
-        finally:
-            session.close()
-        proc.send_signal(signal.SIGTERM)
-        assert proc.wait(timeout=10) == 0
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+    pipes = {"stdout": subprocess.PIPE, "stderr": subprocess.PIPE}
+    with (
+        skylane_process(*args, env={**os.environ, "PYTHONUNBUFFERED": "1"}, **pipes) as proc,
+        open_session(ZenohSettings(connect=[ep])) as session,
+    ):
+
+        def versions() -> list[tuple[str, int]]:
+            if proc.poll() is not None:
+                raise AssertionError(f"skylane ground exited with {proc.returncode}")
+            replies = query_json(session, selector, timeout_s=0.5)
+            return [(d["link"], d["version"]) for _, d in replies]
+
+        got = wait_for(versions, 40.0, "the ground's protocols from a late joiner's get")
+        assert got == [("L1", 1)]
+        ((_, route),) = query_json(session, topics.route_key(doc["network"], "uav1"), timeout_s=1.0)
+        assert route["links"] == ["L1"]
+        # the operator edits the file: a new version goes out (mtime poll, or SIGHUP)
+        doc["v_hat_mps"] = [15, 0, 0]
+        network.write_text(json.dumps(doc))
+        proc.send_signal(signal.SIGHUP)
+        wait_for(lambda: versions() == [("L1", 2)], 10.0, "version 2 of L1 after SIGHUP")
+        ((_, latest),) = query_json(session, selector, timeout_s=1.0)
+        assert latest["version"] == 2 and latest["v_hat_mps"] == [15, 0, 0]
+        assert stop(proc, timeout_s=10) == 0
 
 
 def test_bad_routes_file_exits_2_with_one_line_per_problem(tmp_path: Path, capsys) -> None:

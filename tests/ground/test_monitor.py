@@ -193,7 +193,7 @@ def test_malfunction_flags_only_the_vehicle_that_ignores_the_law(paper_link, clo
     cfg = mon.config
     assert (
         bad[0].t_unix_s - (clock.t - seconds)
-        <= cfg.malfunction_window_s + cfg.malfunction_hold_s + 1.0
+        <= cfg.malfunction.window_s + cfg.malfunction.hold_s + 1.0
     )
 
 

@@ -3,6 +3,7 @@ admission, routes."""
 
 from __future__ import annotations
 
+import itertools
 import json
 import threading
 import time
@@ -14,17 +15,9 @@ from ground_testkit import state_of
 from ground.zenoh_io import query_json, send_route, send_swap
 from protocols import parse_link
 from protocols.wire import topics
+from tests.kit.waiting import wait_for
 
 pytestmark = pytest.mark.timeout(30)
-
-
-def wait_for(condition, timeout_s: float) -> bool:  # type: ignore[no-untyped-def]
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(0.01)
-    return condition()
 
 
 def test_late_joiner_gets_every_protocol_within_1s(running_ground, client) -> None:
@@ -53,7 +46,7 @@ def test_swap_publishes_a_higher_version(running_ground, client) -> None:
         reply = send_swap(client, net, "T1", json.dumps(doc).encode(), timeout_s=5.0)
         assert reply is not None and reply["ok"], reply
         assert reply["version"] > current.version
-        assert wait_for(lambda: bool(seen), 2.0)
+        wait_for(lambda: bool(seen), 2.0, "the swapped T1 protocol on its key")
     assert seen[-1]["version"] == reply["version"] and seen[-1]["v_hat_mps"] == [15, 0, 0]
     # a late joiner now gets the new version
     ((_, latest),) = query_json(client, topics.protocol_key(net, "T1"), timeout_s=1.0)
@@ -78,12 +71,17 @@ def test_rogue_state_raises_a_rogue_alert_within_2s(running_ground, client) -> N
         topics.alert_key(net, "rogue", "intruder"),
         lambda s: alerts.append(json.loads(s.payload.to_bytes())),
     ):
-        for seq in range(30):
-            state = state_of(link, "intruder", [300.0, 0.0, 0.0], link.v_hat_mps, time.time(), seq)
-            client.put(topics.state_key(net, "intruder"), state.encode())
-            if wait_for(lambda: bool(alerts), 0.1):
-                break
-        assert wait_for(lambda: bool(alerts), 2.0)
+        sent = itertools.count()
+
+        def alerted() -> bool:  # one more state every poll until the alert comes
+            if not alerts:
+                seq = next(sent)
+                q = [300.0, 0.0, 0.0]
+                state = state_of(link, "intruder", q, link.v_hat_mps, time.time(), seq)
+                client.put(topics.state_key(net, "intruder"), state.encode())
+            return bool(alerts)
+
+        wait_for(alerted, 5.0, "a rogue alert for the intruder", poll_s=0.1)
     assert alerts[0]["kind"] == "rogue" and alerts[0]["link"] == "T1"
 
 
@@ -100,12 +98,13 @@ def test_admitted_vehicle_is_not_rogue(running_ground, client) -> None:
         q = np.array([1.0 + seq, 0.0, 0.0])
         state = state_of(link, "good", q, link.v_hat_mps, time.time(), seq)
         client.put(topics.state_key(net, "good"), state.encode())
-    assert wait_for(
+    wait_for(
         lambda: any(
             v.vehicle == "good" and v.link == "F1" and v.authorised
             for v in running_ground.station.snapshot().vehicles
         ),
         2.0,
+        "vehicle good authorised on F1 in the ground's snapshot",
     )
     assert all(a.vehicle != "good" for a in running_ground.station.monitor.book.history)
 
@@ -118,7 +117,7 @@ def test_route_command_publishes_the_route(running_ground, client) -> None:
     ):
         reply = send_route(client, net, "uav7", ["F1", "T1"], timeout_s=5.0)
         assert reply is not None and reply["ok"]
-        assert wait_for(lambda: bool(got), 2.0)
+        wait_for(lambda: bool(got), 2.0, "the route of uav7 on its key")
     assert got[-1]["links"] == ["F1", "T1"] and got[-1]["schema"] == "skylane.route/1"
     bad = send_route(client, net, "uav7", ["T1", "F1"], timeout_s=5.0)
     assert bad is not None and not bad["ok"] and bad["problems"]

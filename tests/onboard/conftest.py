@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import copy
 import json
 import socket
-from collections.abc import Callable
+from collections.abc import AsyncIterator, Callable
 from pathlib import Path
 from typing import Any
 
@@ -55,6 +57,19 @@ def free_port() -> Callable[[], int]:
     return _free_port
 
 
+@pytest.fixture
+def ground_config() -> Callable[[int], Any]:
+    """A function: the Zenoh config of a test ground, a peer listening on tcp/127.0.0.1:PORT
+    (``with zenoh.open(ground_config(port)) as ground``)."""
+    from onboard.zenoh_io import session_config
+    from protocols.wire.zenoh_config import ZenohSettings
+
+    def config(port: int) -> Any:
+        return session_config(ZenohSettings(listen=(f"tcp/127.0.0.1:{port}",)))
+
+    return config
+
+
 class FakeAutopilot:
     """A minimal MAVLink autopilot on a UDP socket (a test double until the SITL is used).
 
@@ -85,6 +100,16 @@ class FakeAutopilot:
 
     def close(self) -> None:
         self.sock.close()
+
+    def place(
+        self, link: Link, q_m: tuple[float, float, float], vel_ned_mps: tuple[float, float, float]
+    ) -> None:
+        """Put the autopilot's position at ``q_m`` in ``link``'s frame, moving at
+        ``vel_ned_mps`` (what :meth:`pump` sends as GLOBAL_POSITION_INT)."""
+        from protocols.document.frames import link_to_geodetic
+
+        lat, lon, alt = link_to_geodetic([q_m], link)
+        self.position = (float(lat[0]), float(lon[0]), float(alt[0]), vel_ned_mps)
 
     def _send(self, msg: Any) -> None:
         if self.peer is not None:
@@ -141,3 +166,82 @@ class FakeAutopilot:
 @pytest.fixture
 def fake_autopilot() -> type[FakeAutopilot]:
     return FakeAutopilot
+
+
+@contextlib.asynccontextmanager
+async def _fly_beside(
+    fake: FakeAutopilot,
+    cfg: Any,
+    *,
+    period_s: Callable[[], float] = lambda: 0.05,
+    position: Callable[[], bool] = lambda: True,
+) -> AsyncIterator[Any]:
+    """``skylane onboard`` (``onboard.startup.start``, then ``Runner.run``) beside ``fake``,
+    which is pumped every ``period_s()`` s (sending a position while ``position()``); yields
+    the running runner, and stops it (and the pump) on exit."""
+    from onboard.startup import start
+    from protocols.wire.endpoints import parse_endpoint
+
+    fake.connect_to(parse_endpoint(cfg.mavlink).port)
+    stop = asyncio.Event()
+
+    async def pump() -> None:
+        while not stop.is_set():
+            fake.pump(position=position())
+            await asyncio.sleep(period_s())
+
+    async with contextlib.AsyncExitStack() as stack:
+        pumping = asyncio.create_task(pump())
+        runner = await start(cfg, stack)
+        running = asyncio.create_task(runner.run(stop))
+        try:
+            yield runner
+        finally:
+            stop.set()
+            await running
+            await pumping
+
+
+@pytest.fixture
+def fly_beside() -> Callable[..., contextlib.AbstractAsyncContextManager[Any]]:
+    """``async with fly_beside(fake, cfg) as runner``: the executor flying beside a
+    :class:`FakeAutopilot` (:func:`_fly_beside`)."""
+    return _fly_beside
+
+
+def _arduplane_sitl(doc: dict[str, Any], key: bytes | None = None, *, flying: bool = True) -> Any:
+    """A SITL config of one ArduPlane in ``doc``'s link at q = (50, 10, 0) m, flying east at
+    13 m/s (or on the ground below it), its home 100 m below the link origin; ``key``: its
+    MAVLink signing key."""
+    import numpy as np
+
+    from protocols.document.frames import link_to_geodetic
+    from sitl.config import SitlConfig, VehicleSpec
+    from sitl.firmware.autopilot import AutopilotConfig
+    from sitl.firmware.flavours import FLAVOURS
+    from sitl.mavlink_io import Geodesy
+
+    link = parse_link(doc)
+    home = Geodesy(link.origin.lat_deg, link.origin.lon_deg, link.origin.alt_m - 100.0)
+    lat, lon, alt = link_to_geodetic(np.array([[50.0, 10.0, 0.0]]), link)
+    e, n, u = home.to_enu(lat[0], lon[0], alt[0])
+    spec = VehicleSpec(
+        flavour=FLAVOURS["arduplane"],
+        sysid=1,
+        pos_enu_m=(float(e), float(n), float(u) if flying else 0.0),
+        vel_enu_mps=(13.0, 0.0, 0.0) if flying else (0.0, 0.0, 0.0),
+        heading_deg=90.0,
+        on_ground=not flying,
+    )
+    return SitlConfig(
+        home=home,
+        vehicles=(spec,),
+        autopilot=AutopilotConfig(prearm_delay_s=0.0),
+        mavlink_key=key,
+    )
+
+
+@pytest.fixture
+def arduplane_sitl() -> Callable[..., Any]:
+    """``arduplane_sitl(doc, key=None, flying=True)``: :func:`_arduplane_sitl`."""
+    return _arduplane_sitl

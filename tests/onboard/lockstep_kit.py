@@ -1,6 +1,6 @@
 """Lockstep closed loop for the onboard tests: N SITL vehicles, each with its own executor.
 
-No sockets: the SITL core (``sitl.server.Sitl``) hands its datagrams to the executor's
+No sockets: the SITL core (``sitl.core.Sitl``) hands its datagrams to the executor's
 ``MavlinkLink.feed`` and the executor's frames go to ``Sitl.receive``; both run on the SITL's
 simulated clock, so these closed-loop flights are deterministic and fast. The same runner code
 (``onboard.runner.Runner.tick``) as in production makes every decision.
@@ -14,35 +14,23 @@ from typing import Any
 
 import numpy as np
 
-from onboard.autopilot.adapters import stream_requests
-from onboard.autopilot.mavlink_io import MavlinkLink, parse_endpoint
-from onboard.runner import Runner, RunnerConfig, build_runner, envelope_param_names
+from onboard.config import RunnerConfig
+from onboard.runner import Runner
 from onboard.types import ProtocolOffer
 from protocols import parse_link
 from protocols.document.frames import geodetic_to_link, link_to_geodetic, ned_to_link_vectors
 from protocols.document.link import Link
+from sitl.config import SitlConfig, VehicleSpec
+from sitl.core import Sitl
 from sitl.firmware.autopilot import AutopilotConfig
 from sitl.firmware.flavours import FLAVOURS
 from sitl.mavlink_io import Geodesy
 from sitl.sensors import SensorConfig
-from sitl.server import Sitl, SitlConfig, VehicleSpec
+from skylane.lockstep import MEMORY_ENDPOINT, LockstepHarness
 
 T0 = 1_765_600_000.0
 BELOW_M = 100.0  # SITL home (its ground) this far below the link origin
 STEP_S = 0.05
-
-
-class _Pipe:
-    """Stands in for the executor's UDP transport: frames queue up for the SITL."""
-
-    def __init__(self) -> None:
-        self.out: list[bytes] = []
-
-    def sendto(self, data: bytes, addr: Any = None) -> None:
-        self.out.append(bytes(data))
-
-    def close(self) -> None:
-        pass
 
 
 class Lockstep:
@@ -78,10 +66,10 @@ class Lockstep:
             )
             specs.append(
                 VehicleSpec(
-                    fl,
-                    k + 1,
-                    (float(e), float(n), float(u)),
-                    (ve, vn, 0.0),
+                    flavour=fl,
+                    sysid=k + 1,
+                    pos_enu_m=(float(e), float(n), float(u)),
+                    vel_enu_mps=(ve, vn, 0.0),
                     heading_deg=heading,
                     on_ground=False,
                     adsb=adsb,
@@ -90,86 +78,47 @@ class Lockstep:
                 )
             )
         cfg = SitlConfig(
-            home, tuple(specs), autopilot=AutopilotConfig(prearm_delay_s=0.0), start_unix_s=T0
+            home=home,
+            vehicles=tuple(specs),
+            autopilot=AutopilotConfig(prearm_delay_s=0.0),
+            start_unix_s=T0,
         )
-        self.inbox: list[list[bytes]] = [[] for _ in specs]
-        self.sitl = Sitl(cfg, sink=lambda i, data: self.inbox[i].append(data))
-        self.pipes = [_Pipe() for _ in specs]
-        self.deliver_telemetry = [True] * len(specs)
-        clock = self.now
-        configs, mavs = [], []
-        for k, pipe in enumerate(self.pipes):
+        self.harness = LockstepHarness(lambda sink: Sitl(cfg, sink=sink), T0)
+        self.sitl = self.harness.sitl
+        for k in range(len(specs)):
+            self.harness.attach(k)
+        self.harness.meet_all(STEP_S)
+        self.runners: list[Runner] = []
+        for k in range(len(specs)):
             rc = RunnerConfig(
-                mavlink="udpin://127.0.0.1:1",
+                mavlink=MEMORY_ENDPOINT,
                 vehicle=f"v{k + 1}",
                 network=first.network,
                 route=route,
                 zenoh=False,
             )
-            mav = MavlinkLink(parse_endpoint(rc.mavlink), clock=clock)
-            mav._transport = pipe  # type: ignore[assignment]
-            mav.peer = ("sitl", k)
-            configs.append(rc)
-            mavs.append(mav)
-        self._meet(mavs)
-        self.runners: list[Runner] = []
-        for rc, mav in zip(configs, mavs, strict=True):
-            runner = build_runner(rc, mav, None, clock=clock)
-            runner.pending_offers = [ProtocolOffer(clock(), "test", d) for d in link_docs]
+            runner = self.harness.runner(k, rc)
+            runner.pending_offers = [ProtocolOffer(self.now(), "test", d) for d in link_docs]
             self.runners.append(runner)
 
     def now(self) -> float:
-        return T0 + self.sitl.time_s
+        return self.harness.now()
 
-    def _exchange(self) -> None:
-        for k, pipe in enumerate(self.pipes):
-            out, pipe.out = pipe.out, []
-            for data in out:
-                self.sitl.receive(k, data)
-        for k, inbox in enumerate(self.inbox):
-            frames, self.inbox[k] = inbox, []
-            if self.deliver_telemetry[k]:
-                for data in frames:
-                    self.runners[k].mav.feed(data, datagram=True)
-
-    def _meet(self, mavs: list[MavlinkLink]) -> None:
-        """What ``start`` does, for every vehicle at once on simulated time: HEARTBEAT,
-        stream requests, the envelope parameters."""
-
-        def exchange() -> None:
-            for k in range(len(mavs)):
-                for data in self.pipes[k].out:
-                    self.sitl.receive(k, data)
-                self.pipes[k].out = []
-            self.sitl.advance(STEP_S)
-            for k, mav in enumerate(mavs):
-                frames, self.inbox[k] = self.inbox[k], []
-                for data in frames:
-                    mav.feed(data, datagram=True)
-
-        for _ in range(100):
-            for mav in mavs:
-                mav.send_heartbeat()
-            exchange()
-            if all(m.store.status is not None for m in mavs):
-                break
-        for mav in mavs:
-            assert mav.store.status is not None and mav.store.status.kind is not None
-            for req in stream_requests():
-                mav.send_command(req)
-            for name in envelope_param_names(mav.store.status.kind):
-                mav.request_param(name)
-        for _ in range(4):
-            exchange()
+    def mute(self, index: int, muted: bool = True) -> None:
+        """Stop (or resume) delivering vehicle ``index``'s telemetry to its executor."""
+        if muted:
+            self.harness.muted.add(index)
+        else:
+            self.harness.muted.discard(index)
 
     def run(self, seconds: float, record: bool = True) -> list[dict[str, Any]]:
         rows = []
         for _ in range(round(seconds / STEP_S)):
             self.sitl.advance(STEP_S)
-            self._exchange()
+            self.harness.exchange()
             for r in self.runners:
                 r.tick()
-            self._exchange()
+            self.harness.exchange()
             if record:
                 rows.append(self.snapshot())
         return rows

@@ -12,10 +12,6 @@ from numpy.testing import assert_allclose
 
 from onboard.autopilot.adapters import Adapter, AdapterMemo, envelope_from_params, stream_requests
 from onboard.autopilot.commands import (
-    MAV_CMD_DO_SET_MODE,
-    MAV_CMD_GUIDED_CHANGE_ALTITUDE,
-    MAV_CMD_GUIDED_CHANGE_HEADING,
-    MAV_CMD_GUIDED_CHANGE_SPEED,
     TYPE_MASK_POS_VEL,
     TYPE_MASK_VEL_ACCEL,
     AttitudeTarget,
@@ -26,6 +22,7 @@ from onboard.autopilot.commands import (
 )
 from onboard.autopilot.modes import custom_mode, detect, mode_name
 from onboard.types import AutopilotKind, Guidance, ModeRequest, OwnTelemetry, SpeedEnvelope
+from protocols.wire.mavlink_ids import Cmd
 
 G = Guidance(
     t_s=100.0,
@@ -55,14 +52,14 @@ def test_arduplane_sends_speed_altitude_heading_with_lateral_accel() -> None:
     cmds, _ = adapter.setpoints(G, None, AdapterMemo())
     by_cmd = {c.command: c for c in cmds if isinstance(c, CommandInt)}
     assert set(by_cmd) == {
-        MAV_CMD_GUIDED_CHANGE_SPEED,
-        MAV_CMD_GUIDED_CHANGE_ALTITUDE,
-        MAV_CMD_GUIDED_CHANGE_HEADING,
+        Cmd.GUIDED_CHANGE_SPEED,
+        Cmd.GUIDED_CHANGE_ALTITUDE,
+        Cmd.GUIDED_CHANGE_HEADING,
     }
-    assert by_cmd[MAV_CMD_GUIDED_CHANGE_SPEED].param2 == pytest.approx(12.0)
-    assert by_cmd[MAV_CMD_GUIDED_CHANGE_ALTITUDE].z == pytest.approx(230.5)
-    assert by_cmd[MAV_CMD_GUIDED_CHANGE_ALTITUDE].param3 == 0.0  # fastest: TECS holds it
-    heading = by_cmd[MAV_CMD_GUIDED_CHANGE_HEADING]
+    assert by_cmd[Cmd.GUIDED_CHANGE_SPEED].param2 == pytest.approx(12.0)
+    assert by_cmd[Cmd.GUIDED_CHANGE_ALTITUDE].z == pytest.approx(230.5)
+    assert by_cmd[Cmd.GUIDED_CHANGE_ALTITUDE].param3 == 0.0  # fastest: TECS holds it
+    heading = by_cmd[Cmd.GUIDED_CHANGE_HEADING]
     assert heading.param2 == pytest.approx(84.8)
     assert heading.param3 == pytest.approx(12.0 * 0.05)  # a_lat = v |turn rate|
 
@@ -170,7 +167,7 @@ def test_mode_commands(
     kind: AutopilotKind, request_: ModeRequest, expected: tuple[int, int]
 ) -> None:
     cmd = Adapter(kind).mode_command(request_)
-    assert cmd.command == MAV_CMD_DO_SET_MODE
+    assert cmd.command == Cmd.DO_SET_MODE
     assert cmd.params[0] == 1.0 and (cmd.params[1], cmd.params[2]) == expected
 
 

@@ -15,7 +15,7 @@ from numpy.testing import assert_allclose
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from onboard import failsafe as fs
-from onboard.autopilot.mavlink_io import TelemetryDecoder, TelemetryStore
+from onboard.autopilot.telemetry import TelemetryDecoder, TelemetryStore
 from onboard.clock import AutopilotClock, ClockConfig
 from onboard.types import AutopilotStatus, OwnTelemetry
 

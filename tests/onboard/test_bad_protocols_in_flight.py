@@ -11,28 +11,21 @@ arrive at the corpus's reference time (within a few seconds): their validity win
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from dataclasses import replace
-from pathlib import Path
-from typing import Any
 
 import lockstep_kit
 import numpy as np
 import pytest
 from lockstep_kit import Lockstep
 
-from onboard.executor import Phase
 from onboard.protocol_cache import offer_from_bytes
+from onboard.state import Phase
 from protocols.control.potentials import wall_distances_m
 from protocols.wire.keys import TrustStore
 from protocols.wire.signing import envelope_verifier
+from tests.kit.bad_protocols import BAD, CASES, DATA, DEFAULTS, good_envelope
 
-DATA = Path(__file__).resolve().parents[1] / "data"
-BAD = DATA / "bad-protocols"
-EXPECTED: dict[str, Any] = json.loads((BAD / "expected.json").read_text())
-DEFAULTS = EXPECTED["_defaults"]
-CASES = {k: v for k, v in EXPECTED.items() if not k.startswith("_")}
 # A case checked at another receiver clock than the corpus's reference time cannot be replayed
 # in this flight (whose clock is the reference time): the verifier test covers it.
 IN_FLIGHT = sorted(k for k, v in CASES.items() if "now_unix_s" not in v)
@@ -44,23 +37,13 @@ SAME_AS_FLOWN = {"replay-equal-version.json"}
 WARM_UP_S = 15.0
 
 
-def _good_envelope() -> bytes:
-    spec = importlib.util.spec_from_file_location(
-        "make_bad_protocols", DATA / "make_bad_protocols.py"
-    )
-    assert spec is not None and spec.loader is not None
-    gen = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(gen)
-    return json.dumps(gen.signed()).encode()
-
-
 @pytest.fixture(scope="module")
 def flying(request: pytest.FixtureRequest) -> Lockstep:
     mp = pytest.MonkeyPatch()
     request.addfinalizer(mp.undo)
     # the documents are offered right after the warm-up, at about the corpus's reference time
     mp.setattr(lockstep_kit, "T0", DEFAULTS["now_unix_s"] - WARM_UP_S)
-    good = _good_envelope()
+    good = good_envelope()
     payload = json.loads(good)["payload"]
     world = Lockstep([payload], "arducopter", [((50.0, 5.0, 3.0), 9.0)], ("L1",))
     verify = envelope_verifier(TrustStore(DATA / DEFAULTS["trust"]))

@@ -18,14 +18,10 @@ import numpy as np
 import pytest
 
 from onboard.autopilot.adapters import Adapter, AdapterMemo
-from onboard.autopilot.commands import (
-    MAV_CMD_GUIDED_CHANGE_ALTITUDE,
-    MAV_CMD_GUIDED_CHANGE_HEADING,
-    MAV_CMD_GUIDED_CHANGE_SPEED,
-    CommandInt,
-)
-from onboard.executor import ExecutorConfig, Phase, initial_state, step
+from onboard.autopilot.commands import CommandInt
+from onboard.executor import step
 from onboard.guidance import GuidanceConfig
+from onboard.state import ExecutorConfig, Phase, initial_state
 from onboard.types import (
     AutopilotKind,
     AutopilotStatus,
@@ -39,6 +35,7 @@ from protocols import parse_link
 from protocols.control.kinematics import FixedWingLimits
 from protocols.document.frames import link_to_geodetic
 from protocols.document.link import Link
+from protocols.wire.mavlink_ids import Cmd
 from sitl.models import FixedWingParams
 from sitl.swarm import Swarm
 
@@ -102,13 +99,13 @@ def fly(
             commands, memo = adapter.setpoints(out.guidance, tel, memo)
             for c in commands:
                 assert isinstance(c, CommandInt)
-                if c.command == MAV_CMD_GUIDED_CHANGE_SPEED:
+                if c.command == Cmd.GUIDED_CHANGE_SPEED:
                     swarm.set_fixed_wing(0, airspeed_mps=c.param2)
-                elif c.command == MAV_CMD_GUIDED_CHANGE_HEADING:
+                elif c.command == Cmd.GUIDED_CHANGE_HEADING:
                     swarm.set_fixed_wing(
                         0, course_enu_rad=math.radians(90.0 - c.param2), max_lat_accel_mps2=c.param3
                     )
-                elif c.command == MAV_CMD_GUIDED_CHANGE_ALTITUDE:
+                elif c.command == Cmd.GUIDED_CHANGE_ALTITUDE:
                     alt_home = c.z - (link.origin.alt_m - HOME_BELOW_ORIGIN_M)
                     swarm.set_fixed_wing(0, alt_m=alt_home, alt_rate_mps=c.param3)
         qs.append(q)

@@ -12,6 +12,16 @@ import pytest
 from skylane.cli import main
 
 
+def _bad_config_is_one_line_exit_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], toml: str, needle: str
+) -> None:
+    path = tmp_path / "onboard.toml"
+    path.write_text(toml)
+    assert main(["onboard", "--config", str(path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert needle in err and "\n" not in err
+
+
 def test_help_explains_each_option(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["onboard", "--help"]) == 0
     out = capsys.readouterr().out
@@ -33,11 +43,7 @@ def test_help_explains_each_option(capsys: pytest.CaptureFixture[str]) -> None:
 def test_bad_config_is_one_line_exit_2(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], toml: str, needle: str
 ) -> None:
-    path = tmp_path / "onboard.toml"
-    path.write_text(toml)
-    assert main(["onboard", "--config", str(path)]) == 2
-    err = capsys.readouterr().err.strip()
-    assert needle in err and "\n" not in err
+    _bad_config_is_one_line_exit_2(tmp_path, capsys, toml, needle)
 
 
 def test_missing_config_file_and_missing_flags(
@@ -122,11 +128,7 @@ def test_unreachable_zenoh_endpoint_is_one_line_exit_2(
 def test_wrong_types_in_config_are_one_line_exit_2(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], toml: str, needle: str
 ) -> None:
-    path = tmp_path / "onboard.toml"
-    path.write_text(toml)
-    assert main(["onboard", "--config", str(path)]) == 2
-    err = capsys.readouterr().err.strip()
-    assert needle in err and "\n" not in err
+    _bad_config_is_one_line_exit_2(tmp_path, capsys, toml, needle)
 
 
 def test_bad_endpoint_url(capsys: pytest.CaptureFixture[str]) -> None:

@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from onboard.executor import ExecutorConfig, ExecutorState, Phase, initial_state, step
+from onboard.executor import step
 from onboard.failsafe import FailsafeConfig
 from onboard.guidance import GuidanceConfig
+from onboard.state import ExecutorConfig, ExecutorState, Phase, initial_state
 from onboard.types import (
     AutopilotKind,
     AutopilotStatus,

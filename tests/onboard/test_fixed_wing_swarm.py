@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 from lockstep_kit import Lockstep
 
-from onboard.executor import Phase
+from onboard.state import Phase
 from protocols.control.energy import hamiltonian
 from protocols.control.safety import safety_constants
 

@@ -29,10 +29,13 @@ from hypothesis import strategies as st
 from mavlink_fuzz_kit import FRAMES, LONG, fuzz_settings, garbage, mav, message, pack
 
 from onboard.autopilot.adapters import Adapter, AdapterMemo, envelope_from_params
-from onboard.autopilot.mavlink_io import MavlinkLink, TelemetryStore, _Datagram, parse_endpoint
-from onboard.executor import COMMANDING, Phase
+from onboard.autopilot.mavlink_io import MavlinkLink, _Datagram
+from onboard.autopilot.telemetry import TelemetryStore
+from onboard.config import RunnerConfig
 from onboard.protocol_cache import ProtocolCache
-from onboard.runner import Runner, RunnerConfig, build_runner
+from onboard.runner import Runner
+from onboard.startup import build_runner
+from onboard.state import COMMANDING, Phase
 from onboard.types import (
     AIRSPEED_RANGE_MPS,
     ALT_RANGE_M,
@@ -45,6 +48,7 @@ from onboard.types import (
 )
 from protocols import parse_link
 from protocols.document.frames import link_to_geodetic
+from protocols.wire.endpoints import parse_endpoint
 
 ROOT = Path(__file__).resolve().parents[2]
 DOC = json.loads((ROOT / "examples" / "paper-link.json").read_text())
@@ -115,10 +119,10 @@ class Bench:
             mavlink="udpout://127.0.0.1:9", vehicle="uav1", network="purdue-demo",
             route=("L1",), autopilot=kind, zenoh=False,
         )  # fmt: skip
-        self.link = MavlinkLink(parse_endpoint(self.cfg.mavlink), clock=self.clock,
-                                kind_override=kind)  # fmt: skip
         self.sent: list[bytes] = []
-        self.link._transport = self  # type: ignore[assignment]  # records instead of sending
+        # the frames are recorded (sink), nothing is sent
+        self.link = MavlinkLink(parse_endpoint(self.cfg.mavlink), clock=self.clock,
+                                kind_override=kind, sink=self.sendto)  # fmt: skip
         self.protocol = _Datagram(self.link)
         self.out_parser = mav.MAVLink(None)
         ap_type, autopilot, engage = HEARTBEATS[kind]

@@ -13,9 +13,10 @@ import pytest
 from numpy.testing import assert_allclose
 
 from onboard import failsafe as fs
-from onboard.executor import Phase, step
+from onboard.executor import step
 from onboard.guidance import predict_own, protocol_acceleration
 from onboard.neighbours import NeighbourTable, StateOrder, positions_in_link, update
+from onboard.state import Phase
 from onboard.types import AutopilotStatus, Inputs, NeighbourObservation, OwnTelemetry
 from onboard.zenoh_io import ZenohIO
 from protocols import parse_link

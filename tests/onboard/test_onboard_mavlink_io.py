@@ -11,14 +11,10 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from onboard.autopilot.commands import CommandInt, PositionTargetLocalNed
-from onboard.autopilot.mavlink_io import (
-    EndpointError,
-    MavlinkLink,
-    TelemetryDecoder,
-    TelemetryStore,
-    parse_endpoint,
-)
+from onboard.autopilot.mavlink_io import MavlinkLink
+from onboard.autopilot.telemetry import TelemetryDecoder, TelemetryStore
 from onboard.types import AutopilotKind
+from protocols.wire.endpoints import EndpointError, parse_endpoint
 
 
 def test_parse_endpoints() -> None:

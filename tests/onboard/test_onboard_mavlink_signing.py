@@ -14,26 +14,20 @@ import hashlib
 import json
 import subprocess
 import sys
-import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pytest
 
-from onboard.autopilot.mavlink_io import EndpointError
-from onboard.executor import Phase
-from onboard.runner import RunnerConfig, start
-from protocols import parse_link
-from protocols.document.frames import link_to_geodetic
+from onboard.config import RunnerConfig
+from onboard.startup import start
+from onboard.state import Phase
+from protocols.wire.endpoints import EndpointError
 from protocols.wire.mavlink_signing import write_mavlink_key
-from sitl.firmware.autopilot import AutopilotConfig
-from sitl.firmware.flavours import FLAVOURS
-from sitl.mavlink_io import Geodesy
-from sitl.server import BackgroundSitl, SitlConfig, VehicleSpec
+from sitl.serve_io import BackgroundSitl
 from sitl.udp_io import free_udp_port_base
 from skylane.cli import main
+from tests.kit.waiting import async_wait_for
 
 pytestmark = pytest.mark.timeout(90)
 KEY = hashlib.sha256(b"skylane onboard test").digest()
@@ -44,22 +38,6 @@ def _key_file(tmp_path: Path, key: bytes, name: str = "mav.key") -> str:
     path = tmp_path / name
     write_mavlink_key(path, key)
     return str(path)
-
-
-def _sitl_config(doc: dict[str, Any], key: bytes | None, *, flying: bool = True) -> SitlConfig:
-    link = parse_link(doc)
-    home = Geodesy(link.origin.lat_deg, link.origin.lon_deg, link.origin.alt_m - 100.0)
-    lat, lon, alt = link_to_geodetic(np.array([[50.0, 10.0, 0.0]]), link)
-    e, n, u = home.to_enu(lat[0], lon[0], alt[0])
-    spec = VehicleSpec(
-        FLAVOURS["arduplane"],
-        1,
-        (float(e), float(n), float(u) if flying else 0.0),
-        (13.0, 0.0, 0.0) if flying else (0.0, 0.0, 0.0),
-        heading_deg=90.0,
-        on_ground=not flying,
-    )
-    return SitlConfig(home, (spec,), autopilot=AutopilotConfig(prearm_delay_s=0.0), mavlink_key=key)
 
 
 def _runner_config(tmp_path: Path, doc: dict[str, Any], port: int, **kw: Any) -> RunnerConfig:
@@ -76,17 +54,7 @@ def _runner_config(tmp_path: Path, doc: dict[str, Any], port: int, **kw: Any) ->
     )
 
 
-async def _until(cond: Callable[[], Any], timeout_s: float, what: str) -> Any:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = cond()
-        if value:
-            return value
-        await asyncio.sleep(0.02)
-    raise AssertionError(f"{what}: not within {timeout_s} s")
-
-
-def test_same_key_flies_and_nothing_is_dropped(tmp_path: Path, make_doc) -> None:  # type: ignore[no-untyped-def]
+def test_same_key_flies_and_nothing_is_dropped(tmp_path: Path, make_doc, arduplane_sitl) -> None:  # type: ignore[no-untyped-def]
     doc = make_doc()
     port = free_udp_port_base(1)
     cfg = _runner_config(tmp_path, doc, port, mavlink_key=_key_file(tmp_path, KEY))
@@ -98,10 +66,10 @@ def test_same_key_flies_and_nothing_is_dropped(tmp_path: Path, make_doc) -> None
             assert runner.adapter.envelope is not None  # PARAM_VALUEs came through, signed
             running = asyncio.create_task(runner.run(stop))
             try:
-                await _until(lambda: runner.state.phase == Phase.FOLLOWING, 20, "following")
+                await async_wait_for(lambda: runner.state.phase == Phase.FOLLOWING, 20, "following")
                 ap = server.sitl.autopilots[0]
                 # the executor's GUIDED_CHANGE_HEADING (signed) was executed
-                await _until(lambda: ap.g_heading is not None, 10, "heading command taken")
+                await async_wait_for(lambda: ap.g_heading is not None, 10, "heading command taken")
             finally:
                 stop.set()
                 await running
@@ -109,7 +77,7 @@ def test_same_key_flies_and_nothing_is_dropped(tmp_path: Path, make_doc) -> None
             assert guard is not None and guard.rejected_total == 0
             assert runner.mav.store.status is not None
 
-    with BackgroundSitl(_sitl_config(doc, KEY), f"udpout://127.0.0.1:{port}", 2.0) as server:
+    with BackgroundSitl(arduplane_sitl(doc, KEY), f"udpout://127.0.0.1:{port}", 2.0) as server:
         asyncio.run(scenario(server))
         link = server.sitl.links[0]
         assert server.sitl.signing_rejected == 0
@@ -125,6 +93,7 @@ def test_same_key_flies_and_nothing_is_dropped(tmp_path: Path, make_doc) -> None
 def test_wrong_key_or_unsigned_autopilot_is_a_specific_error(
     tmp_path: Path,
     make_doc,  # type: ignore[no-untyped-def]
+    arduplane_sitl,
     sitl_key: bytes | None,
     needle: str,
 ) -> None:
@@ -140,7 +109,7 @@ def test_wrong_key_or_unsigned_autopilot_is_a_specific_error(
                 await start(cfg, stack)
         return str(info.value)
 
-    with BackgroundSitl(_sitl_config(doc, sitl_key), f"udpout://127.0.0.1:{port}", 2.0) as server:
+    with BackgroundSitl(arduplane_sitl(doc, sitl_key), f"udpout://127.0.0.1:{port}", 2.0) as server:
         message = asyncio.run(scenario())
         assert needle in message and "sysid 1 compid 1" in message, message
         assert "no autopilot HEARTBEAT" not in message
@@ -169,6 +138,7 @@ def test_no_heartbeat_at_all_is_still_its_own_error(tmp_path: Path, make_doc) ->
 def test_setup_signing_gives_the_sitl_the_key_unless_armed(
     tmp_path: Path,
     make_doc,  # type: ignore[no-untyped-def]
+    arduplane_sitl,
     armed: bool,
 ) -> None:
     doc = make_doc()
@@ -191,7 +161,7 @@ def test_setup_signing_gives_the_sitl_the_key_unless_armed(
             assert runner.mav.store.status is not None  # a correctly signed HEARTBEAT
             return ""
 
-    config = _sitl_config(doc, None, flying=armed)  # spawned flying = armed
+    config = arduplane_sitl(doc, None, flying=armed)  # spawned flying = armed
     with BackgroundSitl(config, f"udpout://127.0.0.1:{port}", 2.0) as server:
         message = asyncio.run(scenario())
         signer = server.sitl.links[0].signing.signer
@@ -247,10 +217,12 @@ def test_setup_signing_needs_a_key(capsys: pytest.CaptureFixture[str]) -> None:
     assert len(err) == 1 and "--setup-signing needs --mavlink-key" in err[0], err
 
 
-def test_wrong_key_on_the_command_line_is_one_line_exit_2(tmp_path: Path, make_doc) -> None:  # type: ignore[no-untyped-def]
+def test_wrong_key_on_the_command_line_is_one_line_exit_2(  # type: ignore[no-untyped-def]
+    tmp_path: Path, make_doc, arduplane_sitl
+) -> None:
     port = free_udp_port_base(1)
     key_file = _key_file(tmp_path, KEY)
-    with BackgroundSitl(_sitl_config(make_doc(), OTHER), f"udpout://127.0.0.1:{port}", 2.0):
+    with BackgroundSitl(arduplane_sitl(make_doc(), OTHER), f"udpout://127.0.0.1:{port}", 2.0):
         proc = subprocess.run(
             [sys.executable, "-m", "skylane", "onboard", "--mavlink", f"udpin://127.0.0.1:{port}",
              "--vehicle", "v", "--network", "n", "--no-zenoh", "--mavlink-key", key_file,

@@ -7,45 +7,32 @@ wiring: streams requested, GUIDED asked before setpoints, state published, pilot
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import json
 import threading
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pytest
 import zenoh
 
-from onboard.runner import RunnerConfig, start
-from onboard.zenoh_io import make_config
+from onboard.config import RunnerConfig
 from protocols import parse_link
-from protocols.document.frames import link_to_geodetic
+from tests.kit.waiting import async_wait_for
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
-async def _until(cond: Callable[[], Any], timeout_s: float = 15.0) -> Any:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = cond()
-        if value:
-            return value
-        await asyncio.sleep(0.02)
-    raise AssertionError("condition not met in time")
-
-
 @pytest.mark.timeout(90)
-def test_runner_flies_a_copter_and_yields_to_the_pilot(make_doc, free_port, fake_autopilot) -> None:  # type: ignore[no-untyped-def]
+def test_runner_flies_a_copter_and_yields_to_the_pilot(  # type: ignore[no-untyped-def]
+    make_doc, free_port, fake_autopilot, ground_config, fly_beside
+) -> None:
     doc = make_doc()
     link = parse_link(doc)
-    lat, lon, alt = link_to_geodetic(np.array([[100.0, 0.0, 0.0]]), link)
     fake = fake_autopilot(mav_type=2, autopilot=3, custom_mode=5)  # ArduCopter in LOITER, armed
-    fake.position = (float(lat[0]), float(lon[0]), float(alt[0]), (0.0, 10.0, 0.0))
+    fake.place(link, (100.0, 0.0, 0.0), (0.0, 10.0, 0.0))
     zport, mport = free_port(), free_port()
-    ground = zenoh.open(make_config(listen=[f"tcp/127.0.0.1:{zport}"]))
+    ground = zenoh.open(ground_config(zport))
     states: list[dict[str, Any]] = []
     alerts: list[str] = []
     lock = threading.Lock()
@@ -76,31 +63,27 @@ def test_runner_flies_a_copter_and_yields_to_the_pilot(make_doc, free_port, fake
     )
 
     async def scenario() -> None:
-        fake.connect_to(mport)
-        stop = asyncio.Event()
-
-        async def pump() -> None:
-            while not stop.is_set():
-                fake.pump()
-                await asyncio.sleep(0.05)
-
-        async with contextlib.AsyncExitStack() as stack:
-            pumping = asyncio.create_task(pump())
-            runner = await start(cfg, stack)
-            running = asyncio.create_task(runner.run(stop))
-            try:
-                await _until(lambda: fake.of_type("SET_POSITION_TARGET_LOCAL_NED"))
-                await _until(lambda: any(s["state"] == "FOLLOWING" for s in states))
-                # the pilot takes it back
-                fake.custom_mode = 5
-                await _until(lambda: any("/alert/pilot/uav1" in a for a in alerts))
-                n = len(fake.of_type("SET_POSITION_TARGET_LOCAL_NED"))
-                await asyncio.sleep(0.5)  # nothing more may come (a bounded wait, not a settle)
-                assert len(fake.of_type("SET_POSITION_TARGET_LOCAL_NED")) == n
-            finally:
-                stop.set()
-                await running
-                await pumping
+        async with fly_beside(fake, cfg):
+            await async_wait_for(
+                lambda: fake.of_type("SET_POSITION_TARGET_LOCAL_NED"),
+                15.0,
+                'fake.of_type("SET_POSITION_TARGET_LOCAL_NED")',
+            )
+            await async_wait_for(
+                lambda: any(s["state"] == "FOLLOWING" for s in states),
+                15.0,
+                'any(s["state"] == "FOLLOWING" for s in states)',
+            )
+            # the pilot takes it back
+            fake.custom_mode = 5
+            await async_wait_for(
+                lambda: any("/alert/pilot/uav1" in a for a in alerts),
+                15.0,
+                'any("/alert/pilot/uav1" in a for a in alerts)',
+            )
+            n = len(fake.of_type("SET_POSITION_TARGET_LOCAL_NED"))
+            await asyncio.sleep(0.5)  # nothing more may come (a bounded wait, not a settle)
+            assert len(fake.of_type("SET_POSITION_TARGET_LOCAL_NED")) == n
 
     try:
         asyncio.run(scenario())
@@ -129,17 +112,18 @@ def test_runner_flies_a_copter_and_yields_to_the_pilot(make_doc, free_port, fake
 
 
 @pytest.mark.timeout(60)
-def test_watchdog_hands_back_when_the_step_loop_stalls(make_doc, free_port, fake_autopilot) -> None:  # type: ignore[no-untyped-def]
+def test_watchdog_hands_back_when_the_step_loop_stalls(  # type: ignore[no-untyped-def]
+    make_doc, free_port, fake_autopilot, fly_beside
+) -> None:
     """ArduPlane has no GUIDED timeout: if nothing steps the executor (no telemetry drives it
     and the timer step is far away), the runner's watchdog must hand back (LOITER) and stop
     commanding, without any step running."""
     doc = make_doc()
     link = parse_link(doc)
-    lat, lon, alt = link_to_geodetic(np.array([[100.0, 0.0, 0.0]]), link)
     fake = fake_autopilot(
         mav_type=1, autopilot=3, custom_mode=15, params={"AIRSPEED_MIN": 5, "AIRSPEED_MAX": 30}
     )  # an ArduPlane in GUIDED, armed
-    fake.position = (float(lat[0]), float(lon[0]), float(alt[0]), (0.0, 10.0, 0.0))
+    fake.place(link, (100.0, 0.0, 0.0), (0.0, 10.0, 0.0))
     mport = free_port()
     cfg = RunnerConfig(
         mavlink=f"udpin://127.0.0.1:{mport}",
@@ -158,30 +142,24 @@ def test_watchdog_hands_back_when_the_step_loop_stalls(make_doc, free_port, fake
         return [m for m in fake.of_type("COMMAND_INT") if m.command in (43000, 43001, 43002)]
 
     async def scenario() -> tuple[str, float, int]:
-        fake.connect_to(mport)
-        stop = asyncio.Event()
-
-        async def pump() -> None:
-            while not stop.is_set():
-                fake.pump(position=positions.is_set())
-                await asyncio.sleep(0.05)
-
-        async with contextlib.AsyncExitStack() as stack:
-            pumping = asyncio.create_task(pump())
-            runner = await start(cfg, stack)
-            running = asyncio.create_task(runner.run(stop))
-            try:
-                await _until(lambda: runner.state.phase.value == "FOLLOWING" and guided_changes())
-                positions.clear()  # telemetry stops: nothing steps the executor any more
-                await _until(lambda: runner.state.phase.value == "FAILSAFE", timeout_s=5.0)
-                gap = runner.clock() - runner.last_tick_s  # since the last step that ran
-                kind = runner.state.failsafe_kind  # set only by the step's own failsafes
-                await _until(lambda: fake.custom_mode == 12, timeout_s=5.0)  # LOITER reached it
-                n = len(guided_changes())
-            finally:
-                stop.set()
-                await running
-                await pumping
+        async with fly_beside(fake, cfg, position=positions.is_set) as runner:
+            await async_wait_for(
+                lambda: runner.state.phase.value == "FOLLOWING" and guided_changes(),
+                15.0,
+                'runner.state.phase.value == "FOLLOWING" and guided_changes()',
+            )
+            positions.clear()  # telemetry stops: nothing steps the executor any more
+            await async_wait_for(
+                lambda: runner.state.phase.value == "FAILSAFE",
+                timeout_s=5.0,
+                what='runner.state.phase.value == "FAILSAFE"',
+            )
+            gap = runner.clock() - runner.last_tick_s  # since the last step that ran
+            kind = runner.state.failsafe_kind  # set only by the step's own failsafes
+            await async_wait_for(
+                lambda: fake.custom_mode == 12, timeout_s=5.0, what="fake.custom_mode == 12"
+            )  # LOITER reached it
+            n = len(guided_changes())
             return kind, gap, n
 
     try:
@@ -197,14 +175,15 @@ def test_watchdog_hands_back_when_the_step_loop_stalls(make_doc, free_port, fake
 
 
 @pytest.mark.timeout(60)
-def test_streams_asked_again_while_positions_are_slow(make_doc, free_port, fake_autopilot) -> None:  # type: ignore[no-untyped-def]
+def test_streams_asked_again_while_positions_are_slow(  # type: ignore[no-untyped-def]
+    make_doc, free_port, fake_autopilot, fly_beside
+) -> None:
     """A lost SET_MESSAGE_INTERVAL leaves GLOBAL_POSITION_INT at the autopilot's default rate:
     the runner asks for the wanted streams again (only those, every autopilot accepts them)
     while fewer than half the asked-for 20 Hz arrive, and stops once the stream is fast."""
     fake = fake_autopilot(mav_type=2, autopilot=3, custom_mode=5)  # ArduCopter, LOITER
     link = parse_link(make_doc())
-    lat, lon, alt = link_to_geodetic(np.array([[-100.0, 0.0, 0.0]]), link)  # before the entrance
-    fake.position = (float(lat[0]), float(lon[0]), float(alt[0]), (0.0, 0.0, 0.0))
+    fake.place(link, (-100.0, 0.0, 0.0), (0.0, 0.0, 0.0))  # before the entrance
     mport = free_port()
     cfg = RunnerConfig(
         mavlink=f"udpin://127.0.0.1:{mport}",
@@ -218,33 +197,25 @@ def test_streams_asked_again_while_positions_are_slow(make_doc, free_port, fake_
         return [m for m in fake.of_type("COMMAND_LONG") if m.command == 511]
 
     async def scenario() -> tuple[int, int]:
-        fake.connect_to(mport)
-        stop = asyncio.Event()
-
-        async def pump() -> None:
-            while not stop.is_set():
-                fake.pump()
-                await asyncio.sleep(period_s[0])
-
-        async with contextlib.AsyncExitStack() as stack:
-            pumping = asyncio.create_task(pump())
-            runner = await start(cfg, stack)
+        async with fly_beside(fake, cfg, period_s=lambda: period_s[0]) as runner:
             runner.stream_check_s = 0.5
-            running = asyncio.create_task(runner.run(stop))
-            try:
-                await _until(lambda: runner.stream_requests_sent >= 2)
-                period_s[0] = 0.005  # the stream is fast now
-                settled = runner.stream_requests_sent
-                await _until(lambda: runner.stream_requests_sent == settled, 5.0)
-                # a window of four checks: none may ask again (a bounded wait, not a settle)
-                before, t_end = runner.stream_requests_sent, time.monotonic() + 4 * 0.5
-                while time.monotonic() < t_end:
-                    await asyncio.sleep(0.05)
-                after = runner.stream_requests_sent
-            finally:
-                stop.set()
-                await running
-                await pumping
+            await async_wait_for(
+                lambda: runner.stream_requests_sent >= 2,
+                15.0,
+                "runner.stream_requests_sent >= 2",
+            )
+            period_s[0] = 0.005  # the stream is fast now
+            settled = runner.stream_requests_sent
+            await async_wait_for(
+                lambda: runner.stream_requests_sent == settled,
+                5.0,
+                "runner.stream_requests_sent == settled",
+            )
+            # a window of four checks: none may ask again (a bounded wait, not a settle)
+            before, t_end = runner.stream_requests_sent, time.monotonic() + 4 * 0.5
+            while time.monotonic() < t_end:
+                await asyncio.sleep(0.05)
+            after = runner.stream_requests_sent
         return before, after
 
     try:

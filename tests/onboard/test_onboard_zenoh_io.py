@@ -5,27 +5,18 @@ from __future__ import annotations
 import json
 import threading
 import time
-from collections.abc import Callable
 from typing import Any
 
 import pytest
 import zenoh
 
 from onboard.types import Alert
-from onboard.zenoh_io import ZenohIO, make_config, parse_route
+from onboard.zenoh_io import ZenohIO, parse_route, session_config
 from protocols.wire.state import VehicleState
+from protocols.wire.zenoh_config import ZenohSettings
+from tests.kit.waiting import wait_for
 
 NET = "testnet"
-
-
-def _wait(cond: Callable[[], Any], timeout_s: float = 10.0) -> Any:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = cond()
-        if value:
-            return value
-        time.sleep(0.01)
-    raise AssertionError("condition not met in time")
 
 
 def _state(vehicle: str, seq: int = 0) -> VehicleState:
@@ -55,9 +46,11 @@ def test_parse_route() -> None:
 
 
 @pytest.mark.timeout(60)
-def test_late_joiner_gets_protocol_and_route_and_exchanges_states(make_doc, free_port) -> None:  # type: ignore[no-untyped-def]
+def test_late_joiner_gets_protocol_and_route_and_exchanges_states(  # type: ignore[no-untyped-def]
+    make_doc, free_port, ground_config
+) -> None:
     port = free_port()
-    ground = zenoh.open(make_config(listen=[f"tcp/127.0.0.1:{port}"]))
+    ground = zenoh.open(ground_config(port))
     doc = make_doc(network=NET)
     states: list[bytes] = []
     alerts: list[tuple[str, bytes]] = []
@@ -85,7 +78,8 @@ def test_late_joiner_gets_protocol_and_route_and_exchanges_states(make_doc, free
         ground.declare_subscriber(f"skylane/{NET}/alert/**", on_alert),
     ]
     try:
-        with ZenohIO(NET, "uav1", connect=[f"tcp/127.0.0.1:{port}"], clock=time.time) as zio:
+        settings = ZenohSettings(connect=(f"tcp/127.0.0.1:{port}",))
+        with ZenohIO(NET, "uav1", settings=settings, clock=time.time) as zio:
             zio.watch_links(["L1"])
             got: dict[str, Any] = {"offers": [], "neighbours": [], "route": None}
 
@@ -96,7 +90,7 @@ def test_late_joiner_gets_protocol_and_route_and_exchanges_states(make_doc, free
                 got["route"] = route or got["route"]
                 return bool(got["offers"]) and got["route"] is not None
 
-            _wait(drained)
+            wait_for(drained, 10.0, "drained")
             assert got["route"] == ("L1",)
             assert got["offers"][0].document == doc
             assert got["offers"][0].key == f"skylane/{NET}/link/L1/protocol"
@@ -118,14 +112,14 @@ def test_late_joiner_gets_protocol_and_route_and_exchanges_states(make_doc, free
                     got["neighbours"]
                 )
 
-            _wait(newer)
+            wait_for(newer, 10.0, "newer")
             assert [n.key for n in got["neighbours"]] == ["zenoh:uav2"]
             assert got["neighbours"][0].vel_ned_mps == (1.0, 2.0, 3.0)
 
             # own state and alerts reach the ground; the liveliness token is visible
             zio.publish_state(_state("uav1", seq=5))
             zio.publish_alert(Alert(3.0, "pilot", "mode changed to FBWA"))
-            _wait(lambda: states and alerts)
+            wait_for(lambda: states and alerts, 10.0, "states and alerts")
             with lock:
                 assert json.loads(states[-1])["seq"] == 5
                 key, body = alerts[-1]
@@ -146,11 +140,11 @@ def test_late_joiner_gets_protocol_and_route_and_exchanges_states(make_doc, free
 
 
 @pytest.mark.timeout(60)
-def test_admission_request_and_grant(free_port) -> None:  # type: ignore[no-untyped-def]
+def test_admission_request_and_grant(free_port, ground_config) -> None:  # type: ignore[no-untyped-def]
     from onboard.types import AdmissionRequest
 
     port = free_port()
-    ground = zenoh.open(make_config(listen=[f"tcp/127.0.0.1:{port}"]))
+    ground = zenoh.open(ground_config(port))
     asked: list[dict[str, Any]] = []
 
     def answer(query: Any) -> None:
@@ -169,14 +163,17 @@ def test_admission_request_and_grant(free_port) -> None:  # type: ignore[no-unty
 
     q = ground.declare_queryable(f"skylane/{NET}/admission/*", answer)
     try:
-        with ZenohIO(NET, "uav1", connect=[f"tcp/127.0.0.1:{port}"], clock=time.time) as zio:
-            _wait(lambda: zio.drain()[3] is not None)  # connected
+        settings = ZenohSettings(connect=(f"tcp/127.0.0.1:{port}",))
+        with ZenohIO(NET, "uav1", settings=settings, clock=time.time) as zio:
+            wait_for(
+                lambda: zio.drain()[3] is not None, 10.0, "zio.drain()[3] is not None"
+            )  # connected
             zio.request_admission(AdmissionRequest("L1", (-5.0, 1.0, 0.0), (10.0, 0.0, 0.0)))
             zio.request_admission(AdmissionRequest("L2", (0.0, 0.0, 0.0), (10.0, 0.0, 0.0)))
-            _wait(lambda: zio.granted(100.0))
+            wait_for(lambda: zio.granted(100.0), 10.0, "zio.granted(100.0)")
             assert zio.granted(100.0) == frozenset({"L1"})
             assert zio.granted(99.0) == frozenset()  # the slot has not begun
-            _wait(lambda: len(asked) == 2)
+            wait_for(lambda: len(asked) == 2, 10.0, "len(asked) == 2")
             assert asked[0]["vehicle"] == "uav1" and asked[0]["q_m"] == [[-5.0, 1.0, 0.0]]
     finally:
         q.undeclare()
@@ -184,20 +181,26 @@ def test_admission_request_and_grant(free_port) -> None:  # type: ignore[no-unty
 
 
 @pytest.mark.timeout(60)
-def test_two_vehicles_connected_only_to_the_ground_see_each_others_states(free_port) -> None:  # type: ignore[no-untyped-def]
+def test_two_vehicles_connected_only_to_the_ground_see_each_others_states(  # type: ignore[no-untyped-def]
+    free_port, ground_config
+) -> None:
     # A vehicle that only connects is a Zenoh client, so the ground (a peer that listens)
     # routes the other vehicles' states to it. As a peer it would get the ground's own
     # publications only: the second half shows that this is what the client mode fixes.
     port = free_port()
-    ground = zenoh.open(make_config(listen=[f"tcp/127.0.0.1:{port}"]))
-    connect = [f"tcp/127.0.0.1:{port}"]
+    ground = zenoh.open(ground_config(port))
+    connect = (f"tcp/127.0.0.1:{port}",)
     try:
         with (
-            ZenohIO(NET, "uav1", connect=connect, clock=time.time) as one,
-            ZenohIO(NET, "uav2", connect=connect, clock=time.time) as two,
+            ZenohIO(NET, "uav1", settings=ZenohSettings(connect=connect), clock=time.time) as one,
+            ZenohIO(NET, "uav2", settings=ZenohSettings(connect=connect), clock=time.time) as two,
         ):
             assert json.loads(one._config.get_json("mode")) == "client"
-            _wait(lambda: one.connected() and two.connected())
+            wait_for(
+                lambda: one.connected() and two.connected(),
+                10.0,
+                "one.connected() and two.connected()",
+            )
             seen: list[str] = []
 
             def heard() -> bool:
@@ -206,12 +209,14 @@ def test_two_vehicles_connected_only_to_the_ground_see_each_others_states(free_p
                 seen.extend(n.key for n in neighbours)
                 return bool(seen)
 
-            _wait(heard)
+            wait_for(heard, 10.0, "heard")
             assert set(seen) == {"zenoh:uav1"}
         # the negative control: two PEERS that only connect to the ground do not hear each
         # other. b hears the ground's own put, sent after the ground got a's: had the ground
         # forwarded a's, it would have reached b first (one FIFO link ground -> b).
-        conf = make_config(connect=connect, listen=[f"tcp/127.0.0.1:{free_port()}"])
+        conf = session_config(
+            ZenohSettings(connect=connect, listen=(f"tcp/127.0.0.1:{free_port()}",))
+        )
         conf.insert_json5("listen/endpoints", "[]")
         a, b = zenoh.open(conf), zenoh.open(conf)
         heard_b: list[bytes] = []
@@ -228,13 +233,13 @@ def test_two_vehicles_connected_only_to_the_ground_see_each_others_states(free_p
                 a.put(f"skylane/{NET}/x", b"hello")
                 return bool(heard_ground)
 
-            _wait(ground_heard)
+            wait_for(ground_heard, 10.0, "ground_heard")
 
             def b_heard_the_ground() -> bool:
                 ground.put(f"skylane/{NET}/x", b"from the ground")
                 return bool(heard_b)
 
-            _wait(b_heard_the_ground)
+            wait_for(b_heard_the_ground, 10.0, "b_heard_the_ground")
             assert b"hello" not in heard_b and b"from the ground" in heard_b
         finally:
             for sub in subs:

@@ -6,8 +6,8 @@ from typing import Any
 
 from onboard.protocol_cache import ProtocolCache, offer, offer_from_bytes
 from onboard.types import ProtocolOffer
+from protocols.document.strict_json import MAX_DOCUMENT_BYTES
 from protocols.errors import Problem
-from protocols.wire.canonical import MAX_DOCUMENT_BYTES
 
 NET = "purdue-demo"
 NOW = 1_765_600_000.0

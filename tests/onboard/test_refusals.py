@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from test_executor import Flight, config
 
-from onboard.executor import Phase
+from onboard.state import Phase
 from onboard.types import CommandAck
 
 SPEED, ALTITUDE, HEADING = 43000, 43001, 43002

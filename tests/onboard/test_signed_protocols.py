@@ -11,7 +11,6 @@ protocol is kept.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import json
 import logging
 import shutil
@@ -21,19 +20,19 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pytest
 
 from ground.network import load_network_file
 from ground.station import GroundStation
 from ground.zenoh_io import GroundNode, open_session
+from onboard.config import RunnerConfig, protocol_verifier
 from onboard.protocol_cache import ProtocolCache, accept_unsigned, offer
-from onboard.runner import RunnerConfig, protocol_verifier, start
 from onboard.types import ProtocolOffer
 from protocols import parse_link
-from protocols.document.frames import link_to_geodetic
 from protocols.wire.keys import TrustStore, generate_private_key, load_private_key, write_key_pair
 from protocols.wire.signing import Signer, canonical_json, envelope_verifier
+from protocols.wire.zenoh_config import ZenohSettings
+from tests.kit.waiting import async_wait_for
 
 ROOT = Path(__file__).resolve().parents[2]
 LINK_FILE = ROOT / "examples" / "paper-link.json"
@@ -41,19 +40,14 @@ NET = "purdue-demo"
 PROTOCOL_KEY = f"skylane/{NET}/link/L1/protocol"
 
 
-async def _until(cond: Callable[[], Any], timeout_s: float = 15.0) -> Any:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = cond()
-        if value:
-            return value
-        await asyncio.sleep(0.02)
-    raise AssertionError("condition not met in time")
-
-
 @pytest.mark.timeout(90)
 def test_signed_protocols_flown_forged_unsigned_replayed_revoked_refused(
-    tmp_path: Path, make_doc, free_port, fake_autopilot, caplog: pytest.LogCaptureFixture
+    tmp_path: Path,
+    make_doc,
+    free_port,
+    fake_autopilot,
+    fly_beside,
+    caplog: pytest.LogCaptureFixture,
 ) -> None:  # type: ignore[no-untyped-def]
     ground_keys, trust = tmp_path / "ground-keys", tmp_path / "trust"
     pair = write_key_pair(ground_keys)
@@ -65,11 +59,10 @@ def test_signed_protocols_flown_forged_unsigned_replayed_revoked_refused(
 
     doc = make_doc()
     link = parse_link(doc)
-    lat, lon, alt = link_to_geodetic(np.array([[100.0, 0.0, 0.0]]), link)
     fake = fake_autopilot(mav_type=2, autopilot=3, custom_mode=4)  # ArduCopter, GUIDED, armed
-    fake.position = (float(lat[0]), float(lon[0]), float(alt[0]), (0.0, 10.0, 0.0))
+    fake.place(link, (100.0, 0.0, 0.0), (0.0, 10.0, 0.0))
     zport, mport = free_port(), free_port()
-    session = open_session([f"tcp/127.0.0.1:{zport}"], ())
+    session = open_session(ZenohSettings(listen=[f"tcp/127.0.0.1:{zport}"]))
     station = GroundStation(
         load_network_file(LINK_FILE), clock=time.time, lambda_for=lambda _: 10.0, signer=signer
     )
@@ -104,7 +97,7 @@ def test_signed_protocols_flown_forged_unsigned_replayed_revoked_refused(
         with lock:
             before = len(alerts)
         payload_or_action()
-        await _until(lambda: len(alerts) > before)
+        await async_wait_for(lambda: len(alerts) > before, 15.0, "len(alerts) > before")
         with lock:
             reason = alerts[-1]["reason"]
         assert needle in reason and "previous kept" in reason, reason
@@ -113,50 +106,44 @@ def test_signed_protocols_flown_forged_unsigned_replayed_revoked_refused(
 
     async def scenario() -> None:
         nonlocal runner
-        fake.connect_to(mport)
-        stop = asyncio.Event()
+        async with fly_beside(fake, cfg) as runner:
+            # a late joiner: v1 comes from the ground's queryable, signed
+            await async_wait_for(
+                lambda: runner.state.phase.value == "FOLLOWING",
+                15.0,
+                'runner.state.phase.value == "FOLLOWING"',
+            )
+            assert runner.state.cache.version("L1") == 1
+            swap(2)  # a new signed version from the ground is flown
+            await async_wait_for(
+                lambda: runner.state.cache.version("L1") == 2,
+                15.0,
+                'runner.state.cache.version("L1") == 2',
+            )
 
-        async def pump() -> None:
-            while not stop.is_set():
-                fake.pump()
-                await asyncio.sleep(0.05)
+            envelope = json.loads(station.protocol_publications()[0][1])
+            tampered = json.loads(json.dumps(envelope))
+            tampered["payload"]["version"] = 3
+            tampered["payload"]["v_hat_mps"] = [20, 0, 0]
+            await refused(lambda: put(canonical_json(tampered)), "payload changed after signing")
+            forged = attacker.sign_document(make_doc(version=3))
+            await refused(lambda: put(forged), "not in the trust store")
+            unsigned = json.dumps(make_doc(version=3)).encode()
+            await refused(lambda: put(unsigned), "expected skylane.signed/1")
+            await refused(lambda: put(v1_bytes), "v1 is not newer than the flown v2")
 
-        async with contextlib.AsyncExitStack() as stack:
-            pumping = asyncio.create_task(pump())
-            runner = await start(cfg, stack)
-            running = asyncio.create_task(runner.run(stop))
-            try:
-                # a late joiner: v1 comes from the ground's queryable, signed
-                await _until(lambda: runner.state.phase.value == "FOLLOWING")
-                assert runner.state.cache.version("L1") == 1
-                swap(2)  # a new signed version from the ground is flown
-                await _until(lambda: runner.state.cache.version("L1") == 2)
+            (trust / f"{signer.key_id}.pub").unlink()  # revocation, no restart
+            await refused(lambda: swap(3), "not in the trust store")
 
-                envelope = json.loads(station.protocol_publications()[0][1])
-                tampered = json.loads(json.dumps(envelope))
-                tampered["payload"]["version"] = 3
-                tampered["payload"]["v_hat_mps"] = [20, 0, 0]
-                await refused(
-                    lambda: put(canonical_json(tampered)), "payload changed after signing"
-                )
-                forged = attacker.sign_document(make_doc(version=3))
-                await refused(lambda: put(forged), "not in the trust store")
-                unsigned = json.dumps(make_doc(version=3)).encode()
-                await refused(lambda: put(unsigned), "expected skylane.signed/1")
-                await refused(lambda: put(v1_bytes), "v1 is not newer than the flown v2")
-
-                (trust / f"{signer.key_id}.pub").unlink()  # revocation, no restart
-                await refused(lambda: swap(3), "not in the trust store")
-
-                # rotation: the new key's .pub in the store; a document it signs is flown
-                rotated_pair = write_key_pair(tmp_path / "next-keys", rotated)
-                shutil.copy(rotated_pair.public_path, trust)
-                put(Signer(rotated).sign_document(make_doc(version=4)))
-                await _until(lambda: runner.state.cache.version("L1") == 4)
-            finally:
-                stop.set()
-                await running
-                await pumping
+            # rotation: the new key's .pub in the store; a document it signs is flown
+            rotated_pair = write_key_pair(tmp_path / "next-keys", rotated)
+            shutil.copy(rotated_pair.public_path, trust)
+            put(Signer(rotated).sign_document(make_doc(version=4)))
+            await async_wait_for(
+                lambda: runner.state.cache.version("L1") == 4,
+                15.0,
+                'runner.state.cache.version("L1") == 4',
+            )
 
     runner: Any = None
     try:

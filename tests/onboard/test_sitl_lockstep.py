@@ -7,12 +7,13 @@ import numpy as np
 import pytest
 from lockstep_kit import STEP_S, T0, Lockstep
 
-from onboard.executor import Phase
+from onboard.state import Phase
 from protocols import parse_link
 from protocols.control.energy import hamiltonian
 from protocols.control.potentials import wall_distances_m
 from protocols.document.frames import link_to_geodetic
 from protocols.document.geometry import in_junction
+from protocols.wire.mavlink_ids import Cmd
 
 PAPER_START = [((50.0, 28.0, -12.0), 14.0)]
 
@@ -33,7 +34,7 @@ def test_arduplane_paper_link_off_speed_off_centre(make_doc) -> None:  # type: i
     rise = float(np.max(h - np.minimum.accumulate(h)))
     print(f"arduplane: H {h[0]:.2f} -> {h[-1]:.4f}, largest rise {rise:.4f} ({rise / h[0]:.2%})")
     # the emulated ArduPlane ramps its speed demand at 0.6 m/s^2 (TECS, fitted to the real
-    # SITL in sitl.server.ARDUPLANE_RESPONSE): the lag makes H rise by ~3.3 % once; 0.2 %
+    # SITL in sitl.core.ARDUPLANE_RESPONSE): the lag makes H rise by ~3.3 % once; 0.2 %
     # with an unlimited first-order speed loop
     assert rise <= 0.05 * h[0] and h[-1] < 0.05 * h[0]
     refusals = [a for r in world.runners for a in r.mav.store.acks if not a.accepted]
@@ -62,7 +63,7 @@ def _gcs_set_mode(world: Lockstep, k: int, custom_mode: int) -> None:
     from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
     gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
-    msg = gcs.command_long_encode(k + 1, 1, 176, 0, 1, custom_mode, 0, 0, 0, 0, 0)
+    msg = gcs.command_long_encode(k + 1, 1, Cmd.DO_SET_MODE, 0, 1, custom_mode, 0, 0, 0, 0, 0)
     world.sitl.receive(k, bytes(msg.pack(gcs)))
 
 
@@ -75,11 +76,11 @@ def test_pilot_mode_change_over_mavlink_stops_commanding_at_once(make_doc) -> No
     _gcs_set_mode(world, 0, 5)  # FBWA
     for _ in range(round(3.0 / STEP_S)):
         world.sitl.advance(STEP_S)
-        world._exchange()
+        world.harness.exchange()
         mode_seen = runner.mav.store.status.mode  # type: ignore[union-attr]
         runner.tick()
-        sent = list(world.pipes[0].out)
-        world._exchange()
+        sent = world.harness.outbox(0)
+        world.harness.exchange()
         if mode_seen != "GUIDED":
             break
     assert mode_seen == "FBWA"
@@ -102,7 +103,7 @@ def test_telemetry_loss_over_mavlink_hands_back_to_loiter_within_1_s(make_doc) -
     world.run(3.0, record=False)
     runner = world.runners[0]
     assert runner.state.phase is Phase.FOLLOWING
-    world.deliver_telemetry[0] = False  # the autopilot's link goes silent (one way)
+    world.mute(0)  # the autopilot's link goes silent (one way)
     lost_at = world.sitl.time_s
     while runner.state.phase is not Phase.FAILSAFE:
         world.run(STEP_S, record=False)

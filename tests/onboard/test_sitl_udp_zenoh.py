@@ -1,7 +1,7 @@
 """The executor against the SITL over real UDP, with a Zenoh peer on tcp/127.0.0.1 as ground.
 
 Real time (speed-up 1): the SITL serves one ArduPlane spawned flying in the paper's link; the
-executor (``onboard.runner.start``, exactly what ``skylane onboard`` runs) gets its route and
+executor (``onboard.startup.start``, exactly what ``skylane onboard`` runs) gets its route and
 the protocol from the ground peer as a late joiner, flies, publishes its state at 10 Hz,
 adopts a newer protocol version, ignores a tampered one, and yields to a pilot's mode change
 sent by a ground station sharing its MAVLink link. Every wait is a deadline on a condition.
@@ -13,8 +13,6 @@ import asyncio
 import contextlib
 import json
 import threading
-import time
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -22,50 +20,27 @@ import pytest
 import zenoh
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from onboard.executor import Phase
-from onboard.runner import RunnerConfig, start
-from onboard.zenoh_io import make_config
-from protocols import parse_link
-from protocols.document.frames import link_to_geodetic
-from sitl.firmware.autopilot import AutopilotConfig
-from sitl.firmware.flavours import FLAVOURS
-from sitl.mavlink_io import Geodesy
-from sitl.server import BackgroundSitl, SitlConfig, VehicleSpec
+from onboard.config import RunnerConfig
+from onboard.startup import start
+from onboard.state import Phase
+from protocols.wire.mavlink_ids import Cmd
+from sitl.serve_io import BackgroundSitl
 from sitl.udp_io import free_udp_port_base
+from tests.kit.waiting import async_wait_for
 
 NET = "purdue-demo"
 
 
-async def _until(cond: Callable[[], Any], timeout_s: float, what: str) -> Any:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = cond()
-        if value:
-            return value
-        await asyncio.sleep(0.02)
-    raise AssertionError(f"{what}: not within {timeout_s} s")
-
-
 @pytest.mark.timeout(120)
-def test_flies_over_udp_with_a_zenoh_ground(make_doc, free_port) -> None:  # type: ignore[no-untyped-def]
+def test_flies_over_udp_with_a_zenoh_ground(  # type: ignore[no-untyped-def]
+    make_doc, free_port, ground_config, arduplane_sitl
+) -> None:
     doc = make_doc()
-    link = parse_link(doc)
-    home = Geodesy(link.origin.lat_deg, link.origin.lon_deg, link.origin.alt_m - 100.0)
-    lat, lon, alt = link_to_geodetic(np.array([[50.0, 10.0, 0.0]]), link)
-    e, n, u = home.to_enu(lat[0], lon[0], alt[0])
-    spec = VehicleSpec(
-        FLAVOURS["arduplane"],
-        1,
-        (float(e), float(n), float(u)),
-        (13.0, 0.0, 0.0),
-        heading_deg=90.0,
-        on_ground=False,
-    )
-    sitl_cfg = SitlConfig(home, (spec,), autopilot=AutopilotConfig(prearm_delay_s=0.0))
+    sitl_cfg = arduplane_sitl(doc)
     mport = free_udp_port_base(1)
     zport = free_port()
 
-    ground = zenoh.open(make_config(listen=[f"tcp/127.0.0.1:{zport}"]))
+    ground = zenoh.open(ground_config(zport))
     lock = threading.Lock()
     states: list[dict[str, Any]] = []
     alerts: list[dict[str, Any]] = []
@@ -112,7 +87,7 @@ def test_flies_over_udp_with_a_zenoh_ground(make_doc, free_port) -> None:  # typ
             assert runner.adapter.envelope is not None  # AIRSPEED_MIN/MAX read from the SITL
             running = asyncio.create_task(runner.run(stop))
             try:
-                await _until(
+                await async_wait_for(
                     lambda: any(
                         s["state"] == "FOLLOWING" and s["mode"] == "GUIDED" for s in list(states)
                     ),
@@ -122,7 +97,7 @@ def test_flies_over_udp_with_a_zenoh_ground(make_doc, free_port) -> None:  # typ
                 # the state stream's cadence in the executor's own time (its stamps), which a
                 # loaded host does not change: 10 Hz, consecutive sequence numbers
                 n0 = len(states)
-                await _until(lambda: len(states) >= n0 + 21, 30, "21 more states")
+                await async_wait_for(lambda: len(states) >= n0 + 21, 30, "21 more states")
                 window = list(states)[n0 : n0 + 21]
                 spacing = np.diff([w["t_unix_s"] for w in window])
                 assert 0.08 <= float(np.median(spacing)) <= 0.15, spacing
@@ -137,10 +112,12 @@ def test_flies_over_udp_with_a_zenoh_ground(make_doc, free_port) -> None:  # typ
                 # a newer version replaces the old one; a tampered one is ignored and reported
                 current["doc"] = {**doc, "version": 2, "K_per_s": 0.2}
                 ground.put(f"skylane/{NET}/link/L1/protocol", json.dumps(current["doc"]))
-                await _until(lambda: runner.state.cache.version("L1") == 2, 10, "v2 adopted")
+                await async_wait_for(
+                    lambda: runner.state.cache.version("L1") == 2, 10, "v2 adopted"
+                )
                 tampered = {**doc, "version": 3, "v_hat_mps": [10, 4, 0]}
                 ground.put(f"skylane/{NET}/link/L1/protocol", json.dumps(tampered))
-                await _until(
+                await async_wait_for(
                     lambda: any(a["kind"] == "protocol" for a in list(alerts)), 10, "protocol alert"
                 )
                 assert runner.state.cache.version("L1") == 2
@@ -148,10 +125,10 @@ def test_flies_over_udp_with_a_zenoh_ground(make_doc, free_port) -> None:  # typ
 
                 # a ground station on the same link switches to FBWA: the executor yields
                 gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
-                msg = gcs.command_long_encode(1, 1, 176, 0, 1, 5, 0, 0, 0, 0, 0)
+                msg = gcs.command_long_encode(1, 1, Cmd.DO_SET_MODE, 0, 1, 5, 0, 0, 0, 0, 0)
                 assert runner.mav._transport is not None and runner.mav.peer is not None
                 runner.mav._transport.sendto(bytes(msg.pack(gcs)), runner.mav.peer)
-                await _until(
+                await async_wait_for(
                     lambda: any(a["kind"] == "pilot" for a in list(alerts)), 10, "pilot alert"
                 )
                 assert runner.state.phase is Phase.FAILSAFE

@@ -2,33 +2,12 @@
 
 from __future__ import annotations
 
-import importlib.util
-import json
-from pathlib import Path
-from types import ModuleType
-from typing import Any
-
 import pytest
 
 from protocols import ProtocolRejected
 from protocols.wire.keys import TrustStore
 from protocols.wire.signing import verify_envelope
-
-DATA = Path(__file__).resolve().parents[1] / "data"
-BAD = DATA / "bad-protocols"
-EXPECTED: dict[str, Any] = json.loads((BAD / "expected.json").read_text())
-DEFAULTS = EXPECTED["_defaults"]
-CASES = {k: v for k, v in EXPECTED.items() if not k.startswith("_")}
-
-
-def _generator() -> ModuleType:
-    spec = importlib.util.spec_from_file_location(
-        "make_bad_protocols", DATA / "make_bad_protocols.py"
-    )
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+from tests.kit.bad_protocols import BAD, CASES, DATA, DEFAULTS, generator, good_envelope
 
 
 @pytest.fixture(scope="module")
@@ -43,7 +22,7 @@ def test_at_least_30_cases_and_every_file_is_indexed() -> None:
 
 
 def test_committed_files_are_what_the_generator_makes() -> None:
-    built = _generator().build()
+    built = generator.build()
     for name, data in built.items():
         assert (DATA / name).read_bytes() == data, f"tests/data/{name} is stale: regenerate it"
 
@@ -68,7 +47,6 @@ def test_bad_protocol_is_refused_with_its_reason(name: str, store: TrustStore) -
 
 def test_the_base_document_itself_verifies(store: TrustStore) -> None:
     # Guards the cases above: each is refused for its own reason, not because all are bad.
-    gen = _generator()
-    good = json.dumps(gen.signed()).encode()
+    good = good_envelope()
     link = verify_envelope(good, store, now_unix_s=DEFAULTS["now_unix_s"], flown_version=4)
     assert (link.link_id, link.version) == ("L1", 5)

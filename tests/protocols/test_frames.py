@@ -12,6 +12,7 @@ from numpy.testing import assert_allclose
 
 from protocols import Link, Origin
 from protocols.document.frames import (
+    LinkFrame,
     geodetic_to_link,
     heading_deg_from_theta,
     link_to_geodetic,
@@ -175,3 +176,46 @@ def test_same_frame_is_the_identity(paper_link: Link) -> None:
 def test_bad_shapes_are_refused(paper_link: Link) -> None:
     with pytest.raises(ValueError, match=r"shape \(N, 3\)"):
         link_to_geodetic(np.zeros((4, 2)), paper_link)
+
+
+@pytest.mark.parametrize("yaw_deg", YAWS)
+def test_the_frame_object_agrees_with_pymap3d(paper_link: Link, yaw_deg: float) -> None:
+    """LinkFrame (one rotation and offset from ECEF) against pymap3d's ENU, to ~1e-6 m."""
+    link = _with(paper_link, yaw_deg)
+    frame = LinkFrame.of(link)
+    o = link.origin
+    rng = np.random.default_rng(3)
+    lat = o.lat_deg + rng.uniform(-0.2, 0.2, 300)
+    lon = o.lon_deg + rng.uniform(-0.2, 0.2, 300)
+    alt = o.alt_m + rng.uniform(-200, 2000, 300)
+    enu = np.column_stack(pymap3d.geodetic2enu(lat, lon, alt, o.lat_deg, o.lon_deg, o.alt_m))
+    yaw = np.radians(yaw_deg)
+    x_enu = np.array([np.sin(yaw), np.cos(yaw), 0.0])
+    y_enu = np.array([-np.cos(yaw), np.sin(yaw), 0.0])
+    expected = np.column_stack([enu @ x_enu, enu @ y_enu, enu[:, 2]])
+    assert_allclose(frame.to_link(lat, lon, alt), expected, rtol=0, atol=1e-6)
+    points = np.array([frame.point(a, b, c) for a, b, c in zip(lat, lon, alt, strict=True)])
+    assert_allclose(points, expected, rtol=0, atol=1e-6)
+    lat2, lon2, alt2 = pymap3d.enu2geodetic(
+        enu[:, 0], enu[:, 1], enu[:, 2], o.lat_deg, o.lon_deg, o.alt_m
+    )
+    back = frame.to_geodetic(expected)
+    assert_allclose(back[0], lat2, rtol=0, atol=1e-11)  # deg: ~1e-6 m
+    assert_allclose(back[1], lon2, rtol=0, atol=1e-11)
+    assert_allclose(back[2], alt2, rtol=0, atol=1e-6)
+    # NED vectors where they are measured: pymap3d's ENU at the point -> ECEF -> ENU at origin
+    v = rng.normal(size=(300, 3))
+    u, w, z = pymap3d.enu2uvw(v[:, 1], v[:, 0], -v[:, 2], lat, lon)
+    e, n, up = pymap3d.uvw2enu(u, w, z, o.lat_deg, o.lon_deg)
+    at_origin = np.column_stack([e, n, up])
+    expected_v = np.column_stack([at_origin @ x_enu, at_origin @ y_enu, at_origin[:, 2]])
+    assert_allclose(frame.ned_to_link(v, lat_deg=lat, lon_deg=lon), expected_v, atol=1e-12)
+    assert_allclose(v[7] @ frame.ned_rotation(lat[7], lon[7]), expected_v[7], atol=1e-12)
+    assert_allclose(frame.link_to_ned(expected_v, lat_deg=lat, lon_deg=lon), v, atol=1e-12)
+
+
+def test_the_frame_is_one_per_origin_and_yaw(paper_link: Link) -> None:
+    same = dataclasses.replace(paper_link, link_id="L9", version=7)
+    assert LinkFrame.of(same) is LinkFrame.of(paper_link)  # memoised on values, not on ids
+    assert LinkFrame.of(_with(paper_link, 10.0)) is not LinkFrame.of(paper_link)
+    assert not LinkFrame.of(paper_link).link_from_ecef.flags.writeable

@@ -15,14 +15,14 @@ import hashlib
 import json
 import math
 import os
+from pathlib import Path
 from typing import Any
 
 import pytest
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
-from protocols import ProtocolRejected, parse_link
-from protocols.document.loader import _decode_json
+from protocols import ProtocolRejected, load_link, parse_link
 from protocols.wire.keys import private_key_from_seed
 from protocols.wire.signing import (
     CanonicalError,
@@ -48,29 +48,12 @@ TIMEOUT = pytest.mark.timeout(7200 if LONG else 120)
 KEY = private_key_from_seed(hashlib.sha256(b"fuzz key").digest())
 TRUSTED = {key_id_of(KEY.public_key()): KEY.public_key()}
 NOW = 1_700_000_100.0
-BASE: dict[str, Any] = {
-    "schema": "skylane.link/1",
-    "network": "purdue-demo",
-    "link": "L1",
+PAPER_LINK = Path(__file__).resolve().parents[2] / "examples" / "paper-link.json"
+BASE: dict[str, Any] = {  # the paper's link, version 5, valid for a day around NOW
+    **json.loads(PAPER_LINK.read_text()),
     "version": 5,
     "valid_from_unix_s": 1_700_000_000,
     "valid_until_unix_s": 1_700_086_400,
-    "origin": {"lat_deg": 40.4237, "lon_deg": -86.9212, "alt_m": 200},
-    "axes": "ENU",
-    "walls": {"A": [[0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], "b_m": [40, 40, 40, 40]},
-    "entrance": {"A": [[-1, 0, 0]], "b_m": [0]},
-    "exit": {"A": [[1, 0, 0]], "b_m": [1000]},
-    "v_hat_mps": [10, 0, 0],
-    "v_max_mps": 25,
-    "v_min_mps": 5,
-    "d_min_m": 1.5,
-    "d_hat_m": 10,
-    "d_b_min_m": 0,
-    "d_hat_b_m": 20,
-    "K_per_s": 0.1,
-    "eps": 0.9,
-    "entry_period_s": 20,
-    "entries_per_period": 2,
     "next": ["L2"],
 }
 GOOD = canonical_json(_seal(BASE, KEY))
@@ -357,9 +340,11 @@ def test_the_parser_never_raises_anything_but_protocol_rejected(data: bytes) -> 
 
 
 @pytest.mark.parametrize("data", [b"[" * 50_000, b'{"version": ' + b"9" * 5000 + b"}"])
-def test_loader_decoder_refuses_pathological_json(data: bytes) -> None:
+def test_loader_decoder_refuses_pathological_json(data: bytes, tmp_path: Path) -> None:
+    path = tmp_path / "x.json"
+    path.write_bytes(data)
     with pytest.raises(ProtocolRejected):
-        _decode_json(data, "x")
+        load_link(path)
 
 
 def test_an_integral_double_is_the_integer_on_the_wire() -> None:

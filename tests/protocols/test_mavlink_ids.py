@@ -21,6 +21,13 @@ PREFIX = {
     ids.Cmd: "MAV_CMD_",
     ids.Msg: "MAVLINK_MSG_ID_",
     ids.Frame: "MAV_FRAME_",
+    ids.SpeedType: "SPEED_TYPE_",
+    ids.HeadingType: "HEADING_TYPE_",
+    ids.ParamType: "MAV_PARAM_TYPE_",
+    ids.AdsbFlags: "ADSB_FLAGS_",
+    ids.PositionTargetTypemask: "POSITION_TARGET_TYPEMASK_",
+    ids.AttitudeTargetTypemask: "ATTITUDE_TARGET_TYPEMASK_",
+    ids.DataStream: "MAV_DATA_STREAM_",
 }
 MIRRORS = [
     obj

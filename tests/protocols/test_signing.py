@@ -37,7 +37,6 @@ from protocols.wire.signing import (
     open_envelope,
     sign_document,
     verify_envelope,
-    verify_envelope_document,
 )
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -213,7 +212,7 @@ def test_sign_refuses_an_invalid_document_with_the_validation_problems() -> None
 def test_document_and_verifier_adapters_agree_with_the_bytes_api() -> None:
     trusted = _trusted(_key(1))
     env = json.loads(_signed())
-    link = verify_envelope_document(env, trusted, now_unix_s=NOW, flown_version={"L1": 4})
+    link = verify_envelope(env, trusted, now_unix_s=NOW, flown_version={"L1": 4})
     assert link.version == 5
     verify = envelope_verifier(trusted)
     payload, problems = verify(env)

@@ -18,12 +18,13 @@ import socket
 import subprocess
 import threading
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from tests.kit.waiting import wait_for
 
 PLANE_MODES = {"MANUAL": 0, "RTL": 11, "LOITER": 12, "TAKEOFF": 13, "GUIDED": 15}
 COPTER_MODES = {"STABILIZE": 0, "GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9, "BRAKE": 17}
@@ -40,18 +41,6 @@ def free_tcp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
-
-
-def wait_for(cond: Callable[[], Any], timeout_s: float, what: str, poll_s: float = 0.02) -> Any:
-    """Poll ``cond`` until it is truthy; AssertionError naming ``what`` after ``timeout_s``."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = cond()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"{what}: not within {timeout_s:g} s")
-        time.sleep(poll_s)
 
 
 @dataclass
@@ -191,20 +180,20 @@ class Gcs:
         self, command: int, *params: float, timeout_s: float = 5.0, use_int: bool = False
     ) -> int:
         """Send a command (again every 0.5 s) until its COMMAND_ACK arrives; the result."""
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            t0 = time.monotonic()
-            if use_int:
-                self.command_int(command, *params)
-            else:
-                self.command_long(command, *params)
-            end = min(t0 + 0.5, deadline)
-            while time.monotonic() < end:
-                r = self.ack_of(command, t0)
-                if r is not None:
-                    return r
-                time.sleep(0.01)
-        raise AssertionError(f"no COMMAND_ACK for command {command} within {timeout_s} s")
+        sent_s: list[float] = [-math.inf]  # when it was last sent
+        result: list[int | None] = [None]
+
+        def acked() -> bool:
+            if time.monotonic() - sent_s[0] >= 0.5:
+                sent_s[0] = time.monotonic()
+                send = self.command_int if use_int else self.command_long
+                send(command, *params)
+            result[0] = self.ack_of(command, sent_s[0])
+            return result[0] is not None
+
+        wait_for(acked, timeout_s, f"a COMMAND_ACK for command {command}")
+        assert result[0] is not None
+        return result[0]
 
     def set_mode(self, mode: int, timeout_s: float = 10.0) -> None:
         wait_for(

@@ -61,3 +61,14 @@ def ardupilot_firmware(firmware: Path) -> Path:
     if missing:
         pytest.skip(f"{firmware / 'ardupilot'} lacks {', '.join(missing)}")
     return firmware
+
+
+@pytest.fixture(scope="session")
+def px4_firmware(firmware: Path) -> Path:
+    """The firmware folder holding a PX4 SITL build (px4_kit.available says what it needs)."""
+    import px4_kit  # beside this file: tests/real is on the path of its tests
+
+    why = px4_kit.available(firmware)
+    if why:
+        pytest.skip(why)
+    return firmware

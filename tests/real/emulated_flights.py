@@ -3,7 +3,8 @@
 ``.venv/bin/python tests/real/emulated_flights.py`` prints, per scenario, the numbers the
 real flights report (speed error after the same settling time, least distance to the walls,
 least separation, fixed-wing course error), so that docs/real-autopilots.md can put the
-emulation beside the firmware. Lockstep (tests/onboard/lockstep_kit.py): the same runner and
+emulation beside the firmware. Lockstep (tests/onboard/lockstep_kit.py, on the harness
+skylane.lockstep): the same runner and
 executor code on the SITL's simulated clock, no sockets; a staggered entry is emulated by
 withholding the protocol from a vehicle's executor until its turn (it waits in WAITING,
 hovering or flying on).
@@ -25,7 +26,7 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "tests" / "onboard"))
 from lockstep_kit import Lockstep  # noqa: E402
 
-from onboard.executor import Phase  # noqa: E402
+from onboard.state import Phase  # noqa: E402
 from protocols import parse_link  # noqa: E402
 
 DATA = ROOT / "tests" / "data" / "real"

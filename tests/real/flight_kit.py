@@ -33,7 +33,6 @@ from ardupilot_kit import (
     ArduPilot,
     Sample,
     free_tcp_port,
-    wait_for,
 )
 from neighbour_log import check_heard
 from sim_pacer import Pacer
@@ -43,6 +42,7 @@ from protocols.document.frames import geodetic_to_link
 from protocols.document.geometry import inside_tube
 from protocols.document.link import Link
 from protocols.wire import topics
+from tests.kit.waiting import wait_for
 
 ROOT = Path(__file__).resolve().parents[2]
 DATA = ROOT / "tests" / "data" / "real"
@@ -111,15 +111,17 @@ def _onboard(
            "--clock", "autopilot", "--rate-hz", "50", *extra]  # fmt: skip
     if zport:
         # connect only: the executor is then a Zenoh client of the ground, which routes the
-        # other vehicles' states to it (onboard.zenoh_io.make_config; check_neighbours_heard)
+        # other vehicles' states to it (protocols.wire.zenoh_config.executor_mode;
+        # check_neighbours_heard)
         cmd += ["--zenoh-connect", f"tcp/127.0.0.1:{zport}"]
     return _popen(cmd, log)
 
 
 def _observe(zport: int, flight: Flight) -> Any:
     from ground.zenoh_io import open_session
+    from protocols.wire.zenoh_config import ZenohSettings
 
-    session = open_session(connect=[f"tcp/127.0.0.1:{zport}"])
+    session = open_session(ZenohSettings(connect=[f"tcp/127.0.0.1:{zport}"]))
 
     def on_state(sample: Any) -> None:
         doc = json.loads(sample.payload.to_bytes())

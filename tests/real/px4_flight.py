@@ -28,6 +28,8 @@ from pymavlink import mavutil
 from protocols import load_link
 from protocols.document.frames import geodetic_to_link
 from protocols.document.link import Link
+from protocols.wire.mavlink_ids import Cmd
+from tests.kit.waiting import wait_for
 
 ROOT = Path(__file__).resolve().parents[2]
 OFFBOARD = 0x60000
@@ -132,8 +134,9 @@ class GcsLink:
         mav = self.conn.mav
         streams = ((33, 1e5), (30, 1e5), (74, 5e5), (62, 5e5), (231, 5e5))
         for msg_id, interval_us in (*streams, *((m, -1) for m in _QUIET)):
-            self.send(instance, mav.command_long_encode(instance + 1, 1, 511, 0, msg_id,
-                                                        interval_us, 0, 0, 0, 0, 0))  # fmt: skip
+            ask = mav.command_long_encode(instance + 1, 1, Cmd.SET_MESSAGE_INTERVAL, 0, msg_id,
+                                          interval_us, 0, 0, 0, 0, 0)  # fmt: skip
+            self.send(instance, ask)
 
     def send(self, instance: int, msg: Any) -> None:
         buf = msg.pack(self.conn.mav)
@@ -169,19 +172,28 @@ class GcsWatcher:
                                                           value, 9))  # fmt: skip
 
     def until(self, cond: Callable[[Track], bool], timeout_s: float, what: str) -> None:
-        deadline = time.monotonic() + timeout_s
-        track = self.track
-        while True:
+        """Wait until ``cond(track)`` holds (read under the lock); the failure tells the state."""
+
+        track = self.track  # taken outside: ``track`` takes the (non-reentrant) lock itself
+
+        def holds() -> bool:
             with self.lock:
-                if cond(track):
-                    return
-            if time.monotonic() > deadline:
-                raise AssertionError(
-                    f"vehicle {self.instance}: {what} not within {timeout_s} s (mode "
-                    f"{track.current_mode:#x}, armed {track.armed}, {track.rel_alt_m:.1f} m, "
-                    f"{len(track.sim_s)} positions); {track.texts[-5:]}"
-                )
-            time.sleep(0.02)
+                return cond(track)
+
+        wait_for(holds, timeout_s, self._described(what), poll_s=0.02)
+
+    def _described(self, what: str) -> Callable[[], str]:
+        """``what``, with the vehicle's state when it is asked (at a timeout)."""
+        track = self.track
+
+        def text() -> str:
+            return (
+                f"vehicle {self.instance}: {what} (mode {track.current_mode:#x}, armed "
+                f"{track.armed}, {track.rel_alt_m:.1f} m, {len(track.sim_s)} positions); "
+                f"{track.texts[-5:]}"
+            )
+
+        return text
 
     def sim_now(self) -> float:
         track = self.track
@@ -195,22 +207,23 @@ class GcsWatcher:
         estimator settles, and disarms again (COM_DISARM_PRFLT) if no takeoff follows."""
         self.until(lambda t: bool(t.sim_s), 60.0, "telemetry on the GCS link")
         track = self.track
-        deadline = time.monotonic() + timeout_s
-        last_s = -math.inf
-        while True:
+        last_s = [-math.inf]  # when arm or takeoff was last sent
+
+        def loitering() -> bool:
             with self.lock:
                 mode, armed, alt = track.current_mode, track.armed, track.rel_alt_m
             if mode == AUTO_LOITER and armed and alt >= min_rel_alt_m:
-                return
-            if time.monotonic() > deadline:
-                self.until(lambda t: False, 0.0, f"AUTO_LOITER above {min_rel_alt_m} m")
-            if time.monotonic() - last_s >= 0.5:
-                last_s = time.monotonic()
+                return True
+            if time.monotonic() - last_s[0] >= 0.5:
+                last_s[0] = time.monotonic()
                 if not armed:
-                    self.command(400, 1)
+                    self.command(Cmd.COMPONENT_ARM_DISARM, 1)
                 elif mode != AUTO_TAKEOFF and alt < min_rel_alt_m:
-                    self.command(22, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
-            time.sleep(0.02)
+                    self.command(Cmd.NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
+            return False
+
+        what = self._described(f"AUTO_LOITER above {min_rel_alt_m} m")
+        wait_for(loitering, timeout_s, what, poll_s=0.02)
 
     def arrays(self, link: Link) -> dict[str, np.ndarray]:
         """The track in the link frame: wall, sim, q (N, 3), p (N, 3), mode; and the
@@ -295,7 +308,7 @@ class Flight:
                 "--mavlink", f"udpin://127.0.0.1:{px4_kit.API_PORT_BASE + instance}",
                 "--vehicle", self.vehicle(instance), "--network", self.link.network,
                 # connect only: a Zenoh client of the ground, which routes the other
-                # vehicles' states to it (onboard.zenoh_io.make_config; neighbour_log)
+                # vehicles' states to it (protocols.wire.zenoh_config.executor_mode; neighbour_log)
                 "--zenoh-connect", self.endpoint,
                 "--clock", "autopilot", "--speedup", f"{self.speed_factor:g}",
                 "--rate-hz", "50", *extra]  # fmt: skip
@@ -313,21 +326,27 @@ class Flight:
 
     def wait_executors_up(self, timeout_s: float = 60.0) -> None:
         """Until every started executor is up (:meth:`executor_up`); fails if one exits."""
-        deadline = time.monotonic() + timeout_s
-        while not all(self.executor_up(i) for i in self.onboards):
+
+        def up() -> bool:
+            if all(self.executor_up(i) for i in self.onboards):
+                return True
             self.alive()
-            if time.monotonic() > deadline:
-                down = [i for i in self.onboards if not self.executor_up(i)]
-                logs = "\n".join(self.log(f"onboard{i}") for i in down)
-                raise AssertionError(f"executors {down} not up within {timeout_s} s:\n{logs}")
-            time.sleep(0.05)
+            return False
+
+        def down() -> str:
+            down = [i for i in self.onboards if not self.executor_up(i)]
+            logs = "\n".join(self.log(f"onboard{i}") for i in down)
+            return f"executors {down} up:\n{logs}"
+
+        wait_for(up, timeout_s, down, poll_s=0.05)
 
     def route(self, instance: int) -> None:
         """Ask the ground to route ``instance`` through the link (its route command)."""
         from ground.zenoh_io import open_session, send_route
+        from protocols.wire.zenoh_config import ZenohSettings
 
         if self.session is None:
-            self.session = open_session(connect=[self.endpoint])
+            self.session = open_session(ZenohSettings(connect=[self.endpoint]))
         reply = send_route(self.session, self.link.network, self.vehicle(instance),
                            [self.link.link_id])  # fmt: skip
         assert reply is not None and reply.get("ok"), f"the ground did not route: {reply}"

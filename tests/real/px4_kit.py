@@ -17,10 +17,11 @@ import shutil
 import signal
 import socket
 import subprocess
-import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+
+from tests.kit.waiting import wait_for
 
 API_PORT_BASE = 14540
 GCS_PORT = 14550  # every instance's ground-station link sends here
@@ -90,15 +91,15 @@ def ports_busy(instances: range | list[int]) -> list[int]:
 def port_lock(timeout_s: float = 600.0) -> Iterator[None]:
     """Exclusive use of the PX4 ports on this machine (a lock file shared by all test runs)."""
     with LOCK_PATH.open("a") as f:
-        deadline = time.monotonic() + timeout_s
-        while True:
+
+        def locked() -> bool:
             try:
                 fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                break
             except BlockingIOError:
-                if time.monotonic() > deadline:
-                    raise TimeoutError(f"{LOCK_PATH} held for {timeout_s:g} s") from None
-                time.sleep(0.2)
+                return False
+            return True
+
+        wait_for(locked, timeout_s, f"{LOCK_PATH}, held by another run", poll_s=0.2)
         try:
             yield
         finally:

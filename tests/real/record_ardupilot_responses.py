@@ -15,18 +15,23 @@ replays the same commands into the emulation and compares the times to 90 %.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # tests.kit
 
-from ardupilot_kit import PLANE_MODES, ArduPilot, Gcs, Sample, wait_for
+from ardupilot_kit import PLANE_MODES, ArduPilot, Gcs, Sample
+
+from tests.kit.waiting import wait_for
 
 ROOT = Path(__file__).resolve().parents[2]
 OUT = ROOT / "tests" / "data" / "real"
@@ -153,10 +158,19 @@ class Send:
         self.fn()
 
 
-def record_plane(fw: Path, speedup: float) -> dict[str, Any]:
-    ap = ArduPilot(fw, "plane", Path(tempfile.mkdtemp()), 0, HOME, speedup=speedup).start()
+@contextlib.contextmanager
+def _autopilot(fw: Path, kind: str, speedup: float) -> Iterator[ArduPilot]:
+    """A real ArduPilot SITL (``kind``: plane or copter) at HOME, connected; stopped after."""
+    ap = ArduPilot(fw, kind, Path(tempfile.mkdtemp()), 0, HOME, speedup=speedup).start()
     try:
         ap.connect()
+        yield ap
+    finally:
+        ap.stop()
+
+
+def record_plane(fw: Path, speedup: float) -> dict[str, Any]:
+    with _autopilot(fw, "plane", speedup) as ap:
         g = ap.g
         for msg_id in (33, 74):
             g.set_interval(msg_id, 50.0)
@@ -219,14 +233,10 @@ def record_plane(fw: Path, speedup: float) -> dict[str, Any]:
             "acks": acks,
             "steps": steps,
         }
-    finally:
-        ap.stop()
 
 
 def record_copter(fw: Path, speedup: float) -> dict[str, Any]:
-    ap = ArduPilot(fw, "copter", Path(tempfile.mkdtemp()), 0, HOME, speedup=speedup).start()
-    try:
-        ap.connect()
+    with _autopilot(fw, "copter", speedup) as ap:
         g = ap.g
         g.set_interval(33, 50.0)
         params = {n: g.param(n) for n in ("WP_SPD", "GUID_TIMEOUT")}
@@ -268,8 +278,6 @@ def record_copter(fw: Path, speedup: float) -> dict[str, Any]:
             "acks": acks,
             "steps": steps,
         }
-    finally:
-        ap.stop()
 
 
 def main() -> None:

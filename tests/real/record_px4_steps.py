@@ -29,6 +29,8 @@ from pymavlink import mavutil
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
+from protocols.wire.mavlink_ids import Cmd  # noqa: E402
+from tests.kit.waiting import wait_for  # noqa: E402
 from tests.real import px4_kit  # noqa: E402
 
 HOME = (40.4237, -86.9212, 200.0)
@@ -97,12 +99,16 @@ class Vehicle:
         self.m.mav.command_long_send(1, 1, cmd, 0, *params)
 
     def wait(self, cond: Any, timeout_s: float, what: str) -> None:
-        end = time.monotonic() + timeout_s
-        while not cond():
-            if time.monotonic() > end:
-                raise TimeoutError(what)
+        """Until ``cond()``, streaming the setpoint and reading PX4 meanwhile."""
+
+        def done() -> bool:
+            if cond():
+                return True
             self.send_sp()
-            self.pump(0.02)
+            self.pump(0.02)  # reads for 0.02 s: the poll's own pace
+            return False
+
+        wait_for(done, timeout_s, what, poll_s=0.0)
 
     def run_for(self, sim_s: float) -> None:
         t_end = self.t_s + sim_s
@@ -132,13 +138,16 @@ class Vehicle:
         self.wait(lambda: self.pos is not None, 60, "telemetry")
         self.m.mav.command_long_send(1, 1, 511, 0, 33, 1e6 / 20, 0, 0, 0, 0, 0)
         self.m.mav.command_long_send(1, 1, 511, 0, 74, 1e6 / 20, 0, 0, 0, 0, 0)
-        end = time.monotonic() + 60
-        while not self.armed:
-            if time.monotonic() > end:
-                raise TimeoutError("arming")
-            self.command(400, 1)
+
+        def armed() -> bool:  # asked again until PX4's estimator lets it arm
+            if self.armed:
+                return True
+            self.command(Cmd.COMPONENT_ARM_DISARM, 1)
             self.pump(0.3)
-        self.command(22, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
+            return False
+
+        wait_for(armed, 60, "arming", poll_s=0.0)
+        self.command(Cmd.NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
         self.wait(lambda: self.mode == 0x2040000, 10, "AUTO_TAKEOFF")
         self.wait(lambda: self.mode == 0x3040000, 120, "AUTO_LOITER after takeoff")
         self.run_for(3.0)
@@ -146,7 +155,7 @@ class Vehicle:
     def offboard(self) -> None:
         self.send_sp()
         self.pump(0.02)
-        self.command(176, 1, *OFFBOARD)
+        self.command(Cmd.DO_SET_MODE, 1, *OFFBOARD)
         self.wait(lambda: self.mode == 0x60000, 10, "OFFBOARD")
 
 

@@ -10,7 +10,7 @@ from typing import Any
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from ardupilot_kit import ArduPilot, wait_for
+from ardupilot_kit import ArduPilot
 from flight_kit import (
     DATA,
     FLIGHT_SPEEDUP,
@@ -27,6 +27,8 @@ from flight_kit import (
     command_alerts,
     refusal_lines,
 )
+
+from tests.kit.waiting import wait_for
 
 pytestmark = [pytest.mark.real_autopilot, pytest.mark.timeout(300)]
 

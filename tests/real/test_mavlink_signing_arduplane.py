@@ -22,15 +22,17 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import ardupilot_kit
-from ardupilot_kit import ArduPilot, Gcs, wait_for
+from ardupilot_kit import ArduPilot, Gcs
 
-from onboard.runner import RunnerConfig, start
+from onboard.config import RunnerConfig
+from onboard.startup import start
 from protocols.wire.mavlink_signing import (
     MavlinkSigner,
     Verdict,
     timestamp_of_unix,
     write_mavlink_key,
 )
+from tests.kit.waiting import wait_for
 
 pytestmark = [pytest.mark.real_autopilot, pytest.mark.timeout(240)]
 FBWA, MANUAL = 5, 0

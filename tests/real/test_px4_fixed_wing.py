@@ -20,10 +20,10 @@ from pathlib import Path
 
 import numpy as np
 import px4_flight
-import px4_kit
 import pytest
-from ardupilot_kit import wait_for
 from px4_flight import OFFBOARD, entered, flight, inside_walls, summary
+
+from tests.kit.waiting import wait_for
 
 LINK = Path(__file__).resolve().parents[1] / "data" / "real" / "px4-fw-link.json"
 TAKEOFF_ALT_M = 25.0  # MIS_TAKEOFF_ALT of the airplane (default)
@@ -36,14 +36,6 @@ FLY_S = 40.0
 # controllers, and it matches the hand-over race that onboard.autopilot.adapters now avoids (a NaN
 # latched in PX4's roll setpoint, docs/real-autopilots.md): not re-checked at 10x
 SPEED_FACTOR = float(os.environ.get("SKYLANE_PX4_FW_SPEED", "5"))
-
-
-@pytest.fixture
-def px4_firmware(firmware: Path) -> Path:
-    why = px4_kit.available(firmware)
-    if why:
-        pytest.skip(why)
-    return firmware
 
 
 def _heading_in(a: dict[str, np.ndarray]) -> bool:
@@ -89,19 +81,23 @@ def test_real_px4_airplane_flies_the_link_axis_at_v_hat(px4_firmware: Path, tmp_
         wait_for(lambda: _heading_in(w.arrays(link)), 60.0, "the airplane heading in")
         routed_sim_s = w.sim_now()
         f.route(0)
-        deadline = time.monotonic() + 90.0
-        while True:
+        latest: list[dict[str, np.ndarray]] = []  # the track of the last poll
+
+        def flown_past() -> bool:
             f.alive()
-            a = w.arrays(link)
+            latest[:] = [w.arrays(link)]
+            a = latest[0]
             past = entered(a["q"], link) & (a["mode"] == OFFBOARD)
-            if past.any() and a["sim"][-1] >= a["sim"][np.argmax(past)] + FLY_S:
-                break
-            if time.monotonic() > deadline:
-                np.savez(tmp_path / "track0.npz", routed_sim=routed_sim_s, **a)
-                story = _story(w, a, routed_sim_s)
-                raise AssertionError(f"no {FLY_S} s past the entrance ({story}):\n"
-                                     f"{f.log('onboard0')}")  # fmt: skip
-            time.sleep(0.05)
+            return bool(past.any() and a["sim"][-1] >= a["sim"][np.argmax(past)] + FLY_S)
+
+        def stuck() -> str:  # at the timeout: the track kept for a post-mortem, and the story
+            np.savez(tmp_path / "track0.npz", routed_sim=routed_sim_s, **latest[0])
+            story = _story(w, latest[0], routed_sim_s)
+            return f"{FLY_S} s past the entrance ({story}):\n{f.log('onboard0')}"
+
+        wait_for(flown_past, 90.0, stuck, poll_s=0.05)
+        a = latest[0]
+        past = entered(a["q"], link) & (a["mode"] == OFFBOARD)
         np.savez(tmp_path / "track0.npz", routed_sim=routed_sim_s, **a)
         k_in = int(np.argmax(past))
         after = np.arange(len(a["sim"])) >= k_in

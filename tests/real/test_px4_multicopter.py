@@ -15,7 +15,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import px4_kit
 import pytest
 from neighbour_log import check_heard
 from px4_flight import OFFBOARD, Flight, entered, flight, inside_walls, summary
@@ -29,14 +28,6 @@ TAKEOFF_ALT_M = 10.0  # MIS_TAKEOFF_ALT: the link origin is this far above home
 # so that the three simulations keep one common time (separation is judged in wall time)
 SPEED_ONE = float(os.environ.get("SKYLANE_PX4_SPEED", "10"))
 SPEED_THREE = float(os.environ.get("SKYLANE_PX4_SPEED_THREE", "5"))
-
-
-@pytest.fixture
-def px4_firmware(firmware: Path) -> Path:
-    why = px4_kit.available(firmware)
-    if why:
-        pytest.skip(why)
-    return firmware
 
 
 def _homes(link_origin: tuple[float, float, float], n: int) -> list[tuple[float, float, float]]:

@@ -14,13 +14,15 @@ import pytest
 from numpy.testing import assert_allclose
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from protocols.wire.mavlink_ids import Cmd, Msg, Result
+from sitl.config import SitlConfig, VehicleSpec
+from sitl.core import Sitl
 from sitl.firmware.autopilot import AutopilotConfig
-from sitl.firmware.flavours import FLAVOURS, Msg, Result, px4_mode
+from sitl.firmware.flavours import FLAVOURS, px4_mode
 from sitl.firmware.params import encode_bytewise
 from sitl.firmware.px4_response import fw_flown_airspeed
 from sitl.mavlink_io import MSG_CLASSES, PACKERS, Geodesy, VehicleLink, frame_bytes
 from sitl.sensors import SensorConfig
-from sitl.server import Sitl, SitlConfig, VehicleSpec
 
 HOME = Geodesy(40.4144, -86.9290, 180.0)
 G = 9.80665
@@ -94,10 +96,10 @@ class Gcs:
         return self.ack(command)
 
     def set_mode(self, number: int, sub: int = 0) -> int:
-        return self.cmd(176, 1, number, sub)
+        return self.cmd(Cmd.DO_SET_MODE, 1, number, sub)
 
     def arm(self) -> int:
-        return self.cmd(400, 1)
+        return self.cmd(Cmd.COMPONENT_ARM_DISARM, 1)
 
     @property
     def swarm(self):  # type: ignore[no-untyped-def]
@@ -204,8 +206,8 @@ def test_arduplane_refuses_arming_while_settling_and_disarm_in_flight() -> None:
     assert g.arm() == Result.ACCEPTED
     g2 = Gcs(flying(PLANE))
     g2.advance(1.0)
-    assert g2.cmd(400, 0) == Result.FAILED  # flying: refused without force
-    assert g2.cmd(400, 0, 21196) == Result.ACCEPTED
+    assert g2.cmd(Cmd.COMPONENT_ARM_DISARM, 0) == Result.FAILED  # flying: refused without force
+    assert g2.cmd(Cmd.COMPONENT_ARM_DISARM, 0, 21196) == Result.ACCEPTED
 
 
 def test_px4_refusals_are_temporarily_rejected() -> None:
@@ -214,7 +216,7 @@ def test_px4_refusals_are_temporarily_rejected() -> None:
     assert g.arm() == Result.TEMPORARILY_REJECTED
     g2 = Gcs(flying(PX4_MC))
     g2.advance(0.5)
-    assert g2.cmd(400, 0) == Result.TEMPORARILY_REJECTED
+    assert g2.cmd(Cmd.COMPONENT_ARM_DISARM, 0) == Result.TEMPORARILY_REJECTED
 
 
 @pytest.mark.parametrize(
@@ -228,7 +230,8 @@ def test_px4_refusals_are_temporarily_rejected() -> None:
         (COPTER, 99, Result.FAILED),
     ],
 )
-def test_ardupilot_mode_changes(flavour, mode: int, expected: Result) -> None:  # type: ignore[no-untyped-def]
+# type: ignore[no-untyped-def]
+def test_ardupilot_mode_changes(flavour, mode: int, expected: Result) -> None:
     g = Gcs(flying(flavour))
     g.advance(0.5)
     assert g.set_mode(mode) == expected
@@ -282,7 +285,7 @@ def test_guided_change_heading_turns_with_the_bank_limit_and_never_times_out(
 ) -> None:
     g = Gcs(flying(PLANE))
     g.set_mode(15)
-    assert g.cmd_int(43002, 0, 90.0, accel_mps2) == Result.ACCEPTED
+    assert g.cmd_int(Cmd.GUIDED_CHANGE_HEADING, 0, 90.0, accel_mps2) == Result.ACCEPTED
     banks = []
     for _ in range(300):
         g.advance(0.1)
@@ -292,7 +295,7 @@ def test_guided_change_heading_turns_with_the_bank_limit_and_never_times_out(
     )
     assert max(banks) <= limit + 1e-9
     # bank limited unless the course loop asks for less (the real ArduPlane's course PID,
-    # fitted in sitl.server.ARDUPLANE_RESPONSE, banks ~34 deg for a 90 deg change at 20 m/s)
+    # fitted in sitl.core.ARDUPLANE_RESPONSE, banks ~34 deg for a 90 deg change at 20 m/s)
     demand = math.atan(20.0 * g.sitl.swarm.fw.heading_kp * (math.pi / 2) / G)
     assert max(banks) >= 0.8 * min(limit, demand)  # the bank lags (tau_bank_s)
     g.advance(60.0)  # ArduPlane has no GUIDED timeout: the heading is still held
@@ -303,15 +306,19 @@ def test_guided_change_heading_turns_with_the_bank_limit_and_never_times_out(
 def test_guided_change_speed_and_altitude_converge_within_limits() -> None:
     g = Gcs(flying(PLANE))
     g.set_mode(15)
-    assert g.cmd_int(43000, 0, 15.0) == Result.ACCEPTED
-    assert g.cmd_int(43001, 0, 0, 1.0, 6, 130.0) == Result.ACCEPTED  # creep at 1 m/s
+    assert g.cmd_int(Cmd.GUIDED_CHANGE_SPEED, 0, 15.0) == Result.ACCEPTED
+    assert (
+        g.cmd_int(Cmd.GUIDED_CHANGE_ALTITUDE, 0, 0, 1.0, 6, 130.0) == Result.ACCEPTED
+    )  # creep at 1 m/s
     climbs = []
     for _ in range(200):
         g.advance(0.1)
         climbs.append(float(g.swarm.vel_enu_mps[0][2]))
     assert max(climbs) <= 1.0 + 1e-6
     assert_allclose(float(g.swarm.airspeed_mps[0]), 15.0, atol=0.05)
-    assert g.cmd_int(43001, 0, 0, 0.0, 6, 300.0) == Result.ACCEPTED  # 0: the fastest climb
+    assert (
+        g.cmd_int(Cmd.GUIDED_CHANGE_ALTITUDE, 0, 0, 0.0, 6, 300.0) == Result.ACCEPTED
+    )  # 0: the fastest climb
     g.advance(12.0)  # the climb rate's lag: tau_climb_s 1.9 s (fitted to the real ArduPlane)
     assert_allclose(float(g.swarm.vel_enu_mps[0][2]), g.swarm.fw.climb_max_mps, rtol=0.01)
     g.advance(60.0)
@@ -321,7 +328,9 @@ def test_guided_change_speed_and_altitude_converge_within_limits() -> None:
 def test_arduplane_takeoff_mode_climbs_to_tkoff_alt_then_loiters() -> None:
     g = Gcs(VehicleSpec(PLANE, 1))
     g.advance(3.0)
-    assert g.cmd(22, 0, 0, 0, 0, 0, 0, 30) == Result.FAILED  # NAV_TAKEOFF: quadplanes only
+    assert (
+        g.cmd(Cmd.NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 30) == Result.FAILED
+    )  # NAV_TAKEOFF: quadplanes only
     assert g.set_mode(13) == Result.ACCEPTED
     assert g.arm() == Result.ACCEPTED
     g.advance(40.0)
@@ -336,23 +345,23 @@ def test_arduplane_takeoff_mode_climbs_to_tkoff_alt_then_loiters() -> None:
 
 def test_arduplane_rtl_returns_home_and_circles() -> None:
     g = Gcs(flying(PLANE, pos=(1500.0, 800.0, 60.0)))
-    assert g.cmd(20) == Result.ACCEPTED
+    assert g.cmd(Cmd.NAV_RETURN_TO_LAUNCH) == Result.ACCEPTED
     g.advance(150.0)
     ap = g.sitl.autopilots[0]
     d = np.linalg.norm(g.swarm.pos_enu_m[0][:2] - np.array(ap.home_enu_m[:2]))
     assert d < 1.5 * ap.params["WP_LOITER_RAD"]
     assert_allclose(float(g.swarm.pos_enu_m[0][2]), ap.params["RTL_ALTITUDE"], atol=1.0)
-    assert g.cmd(21) == Result.UNSUPPORTED  # ArduPlane has no NAV_LAND outside missions
+    assert g.cmd(Cmd.NAV_LAND) == Result.UNSUPPORTED  # ArduPlane has no NAV_LAND outside missions
 
 
 # ---------------------------------------------------------------------- ArduCopter GUIDED
 def test_arducopter_takeoff_velocity_and_the_3s_guided_timeout() -> None:
     g = Gcs(VehicleSpec(COPTER, 1))
     g.advance(COPTER.boot_s + 2.5)
-    assert g.cmd(22, 0, 0, 0, 0, 0, 0, 10) == Result.FAILED  # not armed
+    assert g.cmd(Cmd.NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10) == Result.FAILED  # not armed
     assert g.set_mode(4) == Result.ACCEPTED
     assert g.arm() == Result.ACCEPTED
-    assert g.cmd(22, 0, 0, 0, 0, 0, 0, 10) == Result.ACCEPTED
+    assert g.cmd(Cmd.NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10) == Result.ACCEPTED
     g.advance(15.0)
     assert_allclose(float(g.swarm.pos_enu_m[0][2]), 10.0, atol=0.3)
     mask = 0b110111000111  # velocity only
@@ -437,6 +446,18 @@ def test_px4_offboard_loss_action_parameter() -> None:
     assert g.sitl.autopilots[0].mode.name == "AUTO_LOITER"
 
 
+def _carrots_east(g: Gcs, mask: int, steps: int) -> None:
+    """Position + velocity carrots 50 m ahead along east through north 300 m, every 0.05 s."""
+    for _ in range(steps):
+        x = float(g.swarm.pos_enu_m[0][0])
+        g.send(
+            mav.MAVLink_set_position_target_local_ned_message(
+                0, 1, 1, 1, mask, 300.0, x + 50.0, -100.0, 0, 18.0, 0, 0, 0, 0, 0, 0
+            )
+        )
+        g.advance(0.05)
+
+
 def test_px4_fixed_wing_follows_carrots_at_trim_and_ignores_velocity_only() -> None:
     g = Gcs(flying(PX4_FW, vel=(0.0, 15.0, 0.0)))
     ap = g.sitl.autopilots[0]
@@ -455,30 +476,18 @@ def test_px4_fixed_wing_follows_carrots_at_trim_and_ignores_velocity_only() -> N
     assert abs(entry_course - 90.0) > 20.0
     # position + velocity carrots along east through (0, 300): flies the line at trim
     mask = 0b110111000000
-    for _ in range(800):
-        x = float(g.swarm.pos_enu_m[0][0])
-        g.send(
-            mav.MAVLink_set_position_target_local_ned_message(
-                0, 1, 1, 1, mask, 300.0, x + 50.0, -100.0, 0, 18.0, 0, 0, 0, 0, 0, 0
-            )
-        )
-        g.advance(0.05)
+    _carrots_east(g, mask, 800)
     assert_allclose(course_deg(g.swarm.vel_enu_mps[0]), 90.0, atol=2.0)
     assert_allclose(float(g.swarm.pos_enu_m[0][1]), 300.0, atol=3.0)
     # at the speed the real SIH airframe reaches for the trim (sitl/firmware/px4_response.py)
     flown = fw_flown_airspeed(ap.params["FW_AIRSPD_TRIM"])
     assert flown < ap.params["FW_AIRSPD_TRIM"]
     assert_allclose(float(g.swarm.airspeed_mps[0]), flown, atol=0.1)
-    assert g.cmd(178, 0, 18.0, -1) == Result.ACCEPTED  # accepted, and ignored in OFFBOARD
+    assert (
+        g.cmd(Cmd.DO_CHANGE_SPEED, 0, 18.0, -1) == Result.ACCEPTED
+    )  # accepted, and ignored in OFFBOARD
     g.send(mav.MAVLink_param_set_message(1, 1, b"FW_AIRSPD_TRIM", 18.0, 9))
-    for _ in range(300):
-        x = float(g.swarm.pos_enu_m[0][0])
-        g.send(
-            mav.MAVLink_set_position_target_local_ned_message(
-                0, 1, 1, 1, mask, 300.0, x + 50.0, -100.0, 0, 18.0, 0, 0, 0, 0, 0, 0
-            )
-        )
-        g.advance(0.05)
+    _carrots_east(g, mask, 300)
     # TECS filters the speed (tau 4 s, as the real one): 15 s get within 0.2 m/s
     assert_allclose(float(g.swarm.airspeed_mps[0]), fw_flown_airspeed(18.0), atol=0.2)
 
@@ -529,7 +538,9 @@ def test_px4_fixed_wing_engages_offboard_on_an_attitude_stream_and_flies_level()
 def test_px4_takeoff_climbs_to_mis_takeoff_alt_then_holds() -> None:
     g = Gcs(VehicleSpec(PX4_MC, 1))
     g.advance(6.0)
-    assert g.cmd(22, 0, 0, 0, math.nan, math.nan, math.nan, math.nan) == Result.ACCEPTED
+    assert (
+        g.cmd(Cmd.NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, math.nan) == Result.ACCEPTED
+    )
     assert g.arm() == Result.ACCEPTED
     g.advance(15.0)
     assert g.sitl.autopilots[0].mode.name == "AUTO_LOITER"
@@ -564,15 +575,15 @@ def test_px4_params_are_bytewise_encoded() -> None:
 @pytest.mark.parametrize(("flavour", "bad"), [(PLANE, Result.DENIED), (PX4_MC, Result.FAILED)])
 def test_set_message_interval(flavour, bad: Result) -> None:  # type: ignore[no-untyped-def]
     g = Gcs(VehicleSpec(flavour, 1))
-    assert g.cmd(511, 9999, 100000) == bad
-    assert g.cmd(511, 33, 200000) == Result.ACCEPTED
+    assert g.cmd(Cmd.SET_MESSAGE_INTERVAL, 9999, 100000) == bad
+    assert g.cmd(Cmd.SET_MESSAGE_INTERVAL, 33, 200000) == Result.ACCEPTED
     g.msgs.clear()
     g.advance(4.0)
     t = [m.time_boot_ms for m in g.msgs["GLOBAL_POSITION_INT"]]
     assert_allclose(np.diff(t).mean(), 200.0, atol=5.0)
-    assert g.cmd(510, 33) == Result.ACCEPTED
+    assert g.cmd(Cmd.GET_MESSAGE_INTERVAL, 33) == Result.ACCEPTED
     assert g.msgs["MESSAGE_INTERVAL"][-1].interval_us == 200000
-    assert g.cmd(511, 33, -1) == Result.ACCEPTED
+    assert g.cmd(Cmd.SET_MESSAGE_INTERVAL, 33, -1) == Result.ACCEPTED
     g.msgs.clear()
     g.advance(3.0)
     assert not g.msgs["GLOBAL_POSITION_INT"]
@@ -580,17 +591,17 @@ def test_set_message_interval(flavour, bad: Result) -> None:  # type: ignore[no-
 
 def test_requested_messages() -> None:
     g = Gcs(VehicleSpec(PX4_MC, 1))
-    assert g.cmd(512, 148) == Result.ACCEPTED
+    assert g.cmd(Cmd.REQUEST_MESSAGE, 148) == Result.ACCEPTED
     av = g.msgs["AUTOPILOT_VERSION"][-1]
     assert av.capabilities & 16  # PARAM_ENCODE_BYTEWISE
-    assert g.cmd(512, 242) == Result.ACCEPTED
+    assert g.cmd(Cmd.REQUEST_MESSAGE, 242) == Result.ACCEPTED
     home = g.msgs["HOME_POSITION"][-1]
     assert_allclose(
         [home.latitude * 1e-7, home.longitude * 1e-7, home.altitude * 1e-3],
         [HOME.lat_deg, HOME.lon_deg, HOME.alt_m],
         atol=1e-6,
     )
-    assert g.cmd(512, 12345) == Result.FAILED
+    assert g.cmd(Cmd.REQUEST_MESSAGE, 12345) == Result.FAILED
 
 
 def test_telemetry_frames_agree_with_the_model() -> None:
@@ -635,7 +646,7 @@ def test_lockstep_runs_repeat_bit_for_bit() -> None:
             seed=11,
         )
         g.set_mode(15)
-        g.cmd_int(43002, 0, 120.0, 3.0)
+        g.cmd_int(Cmd.GUIDED_CHANGE_HEADING, 0, 120.0, 3.0)
         g.advance(30.0)
         return g.raw
 

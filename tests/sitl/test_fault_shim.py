@@ -21,10 +21,11 @@ import itertools
 from pymavlink import mavutil
 
 from protocols.wire.faults import FaultConfig
+from sitl.config import SitlConfig, VehicleSpec
 from sitl.firmware.autopilot import AutopilotConfig
 from sitl.firmware.flavours import FLAVOURS
 from sitl.mavlink_io import Geodesy
-from sitl.server import BackgroundSitl, SitlConfig, VehicleSpec
+from sitl.serve_io import BackgroundSitl
 from sitl.udp_io import free_udp_port_base
 
 HOME = Geodesy(40.4144, -86.9290, 180.0)

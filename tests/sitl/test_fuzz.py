@@ -19,10 +19,12 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from protocols.wire.mavlink_ids import Cmd, Result
+from sitl.config import SitlConfig, VehicleSpec
 from sitl.firmware.autopilot import AutopilotConfig
-from sitl.firmware.flavours import FLAVOURS, Cmd, Result
+from sitl.firmware.flavours import FLAVOURS
 from sitl.mavlink_io import Geodesy
-from sitl.server import BackgroundSitl, SitlConfig, VehicleSpec
+from sitl.serve_io import BackgroundSitl
 from sitl.udp_io import free_udp_port_base
 
 # `make fuzz` (SKYLANE_FUZZ=long) sends 10^5 frames; the normal test run 10^4.

@@ -1,6 +1,6 @@
 """Hypothesis fuzzing of the SITL server: structured client requests and bytes, between ticks.
 
-:meth:`sitl.server.Sitl.receive` (the core the UDP server calls per datagram) gets, for each
+:meth:`sitl.core.Sitl.receive` (the core the UDP server calls per datagram) gets, for each
 flavour, COMMAND_LONG / COMMAND_INT for every command the autopilots handle and random ones,
 setpoints with random type masks and frames, SET_ATTITUDE_TARGET, SET_MODE, PARAM_*,
 MISSION_*, REQUEST_DATA_STREAM, MESSAGE_INTERVAL, all fields over their C ranges (NaN,
@@ -37,10 +37,13 @@ from mavlink_fuzz_kit import (
 )
 from pymavlink import mavutil
 
+from protocols.wire.mavlink_ids import Cmd, Msg, Result
+from sitl.config import SitlConfig, VehicleSpec
+from sitl.core import Sitl
 from sitl.firmware.autopilot import AutopilotConfig
-from sitl.firmware.flavours import FLAVOURS, Cmd, Msg, Result
+from sitl.firmware.flavours import FLAVOURS
 from sitl.mavlink_io import Geodesy
-from sitl.server import BackgroundSitl, Sitl, SitlConfig, VehicleSpec
+from sitl.serve_io import BackgroundSitl
 from sitl.udp_io import free_udp_port_base
 
 SHARE = 50_000

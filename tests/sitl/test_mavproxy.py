@@ -15,9 +15,10 @@ from pathlib import Path
 
 import pytest
 
+from sitl.config import SitlConfig, VehicleSpec
 from sitl.firmware.flavours import FLAVOURS
 from sitl.mavlink_io import Geodesy
-from sitl.server import BackgroundSitl, SitlConfig, VehicleSpec
+from sitl.serve_io import BackgroundSitl
 from sitl.udp_io import free_udp_port_base
 
 MAVPROXY = Path(sys.executable).with_name("mavproxy.py")

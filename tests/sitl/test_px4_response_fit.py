@@ -19,10 +19,11 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from sitl.config import SitlConfig, VehicleSpec
+from sitl.core import Sitl
 from sitl.firmware.autopilot import AutopilotConfig
 from sitl.firmware.flavours import FLAVOURS
 from sitl.mavlink_io import Geodesy
-from sitl.server import Sitl, SitlConfig, VehicleSpec
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "real"
 TOLERANCE = 0.25

@@ -21,10 +21,11 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from sitl.config import SitlConfig, VehicleSpec
+from sitl.core import Sitl
 from sitl.firmware.autopilot import AutopilotConfig
 from sitl.firmware.flavours import FLAVOURS
 from sitl.mavlink_io import Geodesy
-from sitl.server import Sitl, SitlConfig, VehicleSpec
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "real"
 TOLERANCE = 0.25
@@ -48,8 +49,8 @@ class Lockstep:
 
     def __init__(self, flavour: str, pos: tuple[float, float, float],
                  vel: tuple[float, float, float], heading_deg: float) -> None:  # fmt: skip
-        spec = VehicleSpec(FLAVOURS[flavour], 1, pos, vel, heading_deg=heading_deg,
-                           on_ground=False)  # fmt: skip
+        spec = VehicleSpec(FLAVOURS[flavour], 1, pos_enu_m=pos, vel_enu_mps=vel,
+                           heading_deg=heading_deg, on_ground=False)  # fmt: skip
         cfg = SitlConfig(HOME, (spec,), start_unix_s=1.7e9,
                          autopilot=AutopilotConfig(prearm_delay_s=0.0))  # fmt: skip
         self.acks: list[tuple[int, int]] = []

@@ -20,10 +20,12 @@ from numpy.testing import assert_allclose
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
 
+from protocols.wire.mavlink_ids import Cmd, Msg, Result
+from sitl.config import SitlConfig, VehicleSpec
 from sitl.firmware.autopilot import AutopilotConfig
-from sitl.firmware.flavours import FLAVOURS, Result
+from sitl.firmware.flavours import FLAVOURS
 from sitl.mavlink_io import Geodesy
-from sitl.server import BackgroundSitl, SitlConfig, VehicleSpec
+from sitl.serve_io import BackgroundSitl
 from sitl.udp_io import free_udp_port_base
 
 HOME = Geodesy(40.4144, -86.9290, 180.0)
@@ -98,15 +100,15 @@ def test_arduplane_session_takeoff_guided_params_and_streams(
     hb = c.conn.wait_heartbeat(timeout=10)
     assert hb is not None and (hb.autopilot, hb.type) == (3, 1)
     assert c.conn.target_system == 1
-    assert c.command(400, 1) == Result.FAILED  # still settling
+    assert c.command(Cmd.COMPONENT_ARM_DISARM, 1) == Result.FAILED  # still settling
     assert c.command_int(43002, 0, 90.0, 5.0) == Result.FAILED  # not in GUIDED
 
     # SET_MESSAGE_INTERVAL changes a stream's rate (measured in simulated time)
     assert_allclose(c.interval_s("GLOBAL_POSITION_INT", 3), 1.0, atol=0.03)
-    assert c.command(511, 33, 100_000) == Result.ACCEPTED
+    assert c.command(Cmd.SET_MESSAGE_INTERVAL, Msg.GLOBAL_POSITION_INT, 100_000) == Result.ACCEPTED
     assert_allclose(c.interval_s("GLOBAL_POSITION_INT"), 0.1, atol=0.025)
-    assert c.command(511, 74, 100_000) == Result.ACCEPTED  # VFR_HUD
-    assert c.command(511, 30, 100_000) == Result.ACCEPTED  # ATTITUDE
+    assert c.command(Cmd.SET_MESSAGE_INTERVAL, Msg.VFR_HUD, 100_000) == Result.ACCEPTED  # VFR_HUD
+    assert c.command(Cmd.SET_MESSAGE_INTERVAL, Msg.ATTITUDE, 100_000) == Result.ACCEPTED  # ATTITUDE
 
     # PARAM protocol: list, read by name, set (and a refused out-of-range set)
     c.mav.param_request_list_send(1, 1)
@@ -131,13 +133,13 @@ def test_arduplane_session_takeoff_guided_params_and_streams(
 
     # arm once the pre-arm delay has passed, TAKEOFF climbs to TKOFF_ALT by itself
     deadline = time.monotonic() + 10.0
-    while c.command(400, 1) != Result.ACCEPTED:
+    while c.command(Cmd.COMPONENT_ARM_DISARM, 1) != Result.ACCEPTED:
         assert time.monotonic() < deadline, "arming never accepted"
-    assert c.command(176, 1, 13) == Result.ACCEPTED
+    assert c.command(Cmd.DO_SET_MODE, 1, 13) == Result.ACCEPTED
     c.wait("GLOBAL_POSITION_INT", lambda m: m.relative_alt > 57_000, timeout_s=15.0)
 
     # GUIDED and the refusals the firmware gives
-    assert c.command(176, 1, 15) == Result.ACCEPTED
+    assert c.command(Cmd.DO_SET_MODE, 1, 15) == Result.ACCEPTED
     c.wait("HEARTBEAT", lambda m: m.custom_mode == 15 and m.base_mode & 128)
     assert c.command_int(43002, 0, 400.0, 5.0) == Result.DENIED
     assert c.command_int(43000, 0, 40.0) == Result.FAILED
@@ -198,7 +200,7 @@ def test_udpin_answers_whoever_writes() -> None:
             c.mav.heartbeat_send(6, 8, 0, 0, 0)  # the SITL learns where to answer
             hb = c.wait("HEARTBEAT")
             assert hb.get_srcSystem() == 2 and hb.type == 2
-            assert c.command(512, 148) == Result.ACCEPTED
+            assert c.command(Cmd.REQUEST_MESSAGE, Msg.AUTOPILOT_VERSION) == Result.ACCEPTED
             assert (
                 c.wait("AUTOPILOT_VERSION").flight_sw_version
                 == FLAVOURS["arducopter"].flight_sw_version

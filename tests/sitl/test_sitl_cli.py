@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import socket
 import subprocess
 import sys
@@ -17,6 +16,7 @@ from pymavlink import mavutil
 
 from sitl.udp_io import free_udp_port_base
 from skylane.cli import main
+from tests.kit.processes import skylane_process, stop
 
 pytestmark = pytest.mark.timeout(60)
 SKYLANE = [sys.executable, "-m", "skylane"]
@@ -34,40 +34,20 @@ def test_sitl_prints_endpoints_serves_and_exits_cleanly_on_sigterm(tmp_path: Pat
             [{"pos_enu_m": [0, 0, 0]}, {"pos_enu_m": [100, 50, 80], "heading_deg": 90, "sysid": 7}]
         )
     )
-    proc = subprocess.Popen(
-        [
-            *SKYLANE,
-            "sitl",
-            "--autopilot",
-            "px4",
-            "--frame",
-            "fixedwing",
-            "--speedup",
-            "5",
-            "--mavlink",
-            f"udpout://127.0.0.1:{port}",
-            "--spawn",
-            str(spawn),
-            "--tlog",
-            str(tmp_path / "logs"),
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    args = ["sitl", "--autopilot", "px4", "--frame", "fixedwing", "--speedup", "5"]
+    args += ["--mavlink", f"udpout://127.0.0.1:{port}", "--spawn", str(spawn)]
+    args += ["--tlog", str(tmp_path / "logs")]
+    pipes = {"stdout": subprocess.PIPE, "stderr": subprocess.PIPE}
     try:
-        assert proc.stdout is not None
-        lines = [proc.stdout.readline().strip() for _ in range(2)]
-        assert lines[0].startswith("vehicle 1 (px4-fixedwing): udpout to 127.0.0.1:")
-        assert lines[1].startswith(f"vehicle 7 (px4-fixedwing): udpout to 127.0.0.1:{port + 1}")
-        hb = [c.wait_heartbeat(timeout=10) for c in listeners]
-        assert [h.get_srcSystem() for h in hb] == [1, 7] and all(h.autopilot == 12 for h in hb)
-        proc.send_signal(signal.SIGTERM)
-        assert proc.wait(timeout=15) == 0
+        with skylane_process(*args, text=True, **pipes) as proc:
+            assert proc.stdout is not None
+            lines = [proc.stdout.readline().strip() for _ in range(2)]
+            assert lines[0].startswith("vehicle 1 (px4-fixedwing): udpout to 127.0.0.1:")
+            assert lines[1].startswith(f"vehicle 7 (px4-fixedwing): udpout to 127.0.0.1:{port + 1}")
+            hb = [c.wait_heartbeat(timeout=10) for c in listeners]
+            assert [h.get_srcSystem() for h in hb] == [1, 7] and all(h.autopilot == 12 for h in hb)
+            assert stop(proc) == 0
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
         for c in listeners:
             c.close()
     for sysid in (1, 7):
@@ -87,8 +67,11 @@ def _spawn(tmp_path: Path, doc: object) -> str:
     [
         (["--home", "100,0,0"], "--home"),
         (["--home", "north"], "LAT,LON,ALT_M"),
-        (["--mavlink", "tcp://127.0.0.1:5760"], "expected udpout://HOST:PORT"),
-        (["--mavlink", "udpout://127.0.0.1:65535", "--vehicles", "3"], "not all in 1..65535"),
+        (["--mavlink", "tcp://127.0.0.1:5760"], "is not udpin://HOST:PORT or udpout://HOST:PORT"),
+        (
+            ["--mavlink", "udpout://127.0.0.1:65535", "--vehicles", "3"],
+            "65535..65537 not in 1..65535",
+        ),
         (["--mavlink", "udpout://no-such-host.invalid:14540"], "cannot be resolved"),
         (["--speedup", "0"], "--speedup"),
         (["--autopilot", "arducopter", "--frame", "fixedwing"], "does not fit"),

@@ -10,7 +10,6 @@ import hashlib
 import itertools
 import logging
 import os
-import signal
 import socket
 import stat
 import subprocess
@@ -30,13 +29,16 @@ from protocols.wire.mavlink_signing import (
     load_mavlink_key,
     timestamp_of_unix,
 )
+from sitl.config import SitlConfig, VehicleSpec
+from sitl.core import Sitl
 from sitl.firmware.autopilot import AutopilotConfig
 from sitl.firmware.flavours import FLAVOURS
 from sitl.link_signing import SETUP_TIMESTAMP_LEAD, SITL_LINK_ID
 from sitl.mavlink_io import Geodesy
-from sitl.server import Sitl, SitlConfig, VehicleSpec
+from sitl.serve_io import BackgroundSitl
 from sitl.udp_io import free_udp_port_base
 from skylane.cli import main
+from tests.kit.processes import skylane_process, stop
 
 pytestmark = pytest.mark.timeout(60)
 HOME = Geodesy(40.4144, -86.9290, 180.0)
@@ -351,28 +353,22 @@ def test_sitl_command_line_signs_with_the_key_file(tmp_path: Path) -> None:
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", port))
     sock.settimeout(0.2)
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "skylane", "sitl", "--mavlink", f"udpout://127.0.0.1:{port}",
-         "--mavlink-key", str(key_file), "--speedup", "5"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-    )  # fmt: skip
+    args = ["sitl", "--mavlink", f"udpout://127.0.0.1:{port}", "--mavlink-key", str(key_file)]
+    pipes = {"stdout": subprocess.DEVNULL, "stderr": subprocess.PIPE}
     try:
-        frames: list[bytes] = []
-        deadline = time.monotonic() + 20.0
-        while len(frames) < 3 and time.monotonic() < deadline:
-            try:
-                frames += [bytes(m.get_msgbuf()) for m in _frames([sock.recv(65536)])]
-            except TimeoutError:
-                continue
-        assert len(frames) >= 3, "no frames from skylane sitl"
-        check = MavlinkSigner(key)
-        assert [check.check(f) for f in frames] == [Verdict.OK] * len(frames)
-        proc.send_signal(signal.SIGTERM)
-        assert proc.wait(timeout=15) == 0
+        with skylane_process(*args, "--speedup", "5", **pipes) as proc:
+            frames: list[bytes] = []
+            deadline = time.monotonic() + 20.0
+            while len(frames) < 3 and time.monotonic() < deadline:
+                try:
+                    frames += [bytes(m.get_msgbuf()) for m in _frames([sock.recv(65536)])]
+                except TimeoutError:
+                    continue
+            assert len(frames) >= 3, "no frames from skylane sitl"
+            check = MavlinkSigner(key)
+            assert [check.check(f) for f in frames] == [Verdict.OK] * len(frames)
+            assert stop(proc) == 0
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
         sock.close()
 
 
@@ -389,8 +385,6 @@ def test_mavproxy_signing_setup_gives_the_passphrase_key(
     import io
     import queue
     import threading
-
-    from sitl.server import BackgroundSitl
 
     monkeypatch.setattr("sys.stdin", io.StringIO("open-sesame\n"))
     key_file = tmp_path / "p.key"

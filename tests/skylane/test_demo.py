@@ -153,7 +153,8 @@ def test_the_report_counts_entries_exits_and_merges_violations() -> None:
 
 @pytest.mark.timeout(240)
 def test_fast_mode_flies_the_same_pieces_in_lockstep(tmp_path: Path) -> None:
-    from skylane.demo.orchestrator import DemoOptions, run
+    from skylane.demo.orchestrator import run
+    from skylane.demo.types import DemoOptions
 
     report = run(DemoOptions(minutes=0.75, fast=True, out=tmp_path, plots=False))
     assert report["mode"] == "fast"

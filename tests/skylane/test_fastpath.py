@@ -115,8 +115,9 @@ def _executor_path(link, q0, p0, dt_s, duration_s):  # type: ignore[no-untyped-d
     in NED) is held over the step of an exact double integrator (zero-order hold).
     Returns positions (K, N, 3) in the link frame and the u the executors flew (K-1, N, 3).
     """
-    from onboard.executor import ExecutorConfig, Phase, initial_state, step
+    from onboard.executor import step
     from onboard.guidance import ned_to_link_rotation
+    from onboard.state import ExecutorConfig, Phase, initial_state
     from onboard.types import (
         AutopilotKind,
         AutopilotStatus,

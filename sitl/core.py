@@ -1,35 +1,35 @@
-"""The SITL server: a swarm, one emulated autopilot and MAVLink endpoint per vehicle, a clock.
+"""The SITL's lockstep core: a swarm, one emulated autopilot and MAVLink link per vehicle.
 
-:class:`Sitl` is the core without sockets: :meth:`Sitl.tick` advances simulated time by one
-step (autopilots, physics, due telemetry, sensing) and hands every outgoing frame to a
-sink; :meth:`Sitl.receive` feeds a datagram from a client to a vehicle. Lockstep runs call
-``advance`` directly (bit-for-bit repeatable for a seed); :func:`serve` runs the same core
-in real time with a speed-up over UDP (``sitl.udp_io``) inside one asyncio TaskGroup.
+:class:`Sitl` has no sockets: :meth:`Sitl.tick` advances simulated time by one step
+(autopilots, physics, due telemetry, sensing) and hands every outgoing frame to a sink;
+:meth:`Sitl.receive` feeds a datagram from a client to a vehicle. Lockstep runs call
+``advance`` directly (bit-for-bit repeatable for a seed); :mod:`sitl.serve_io` runs the
+same core in real time with a speed-up over UDP. :class:`StreamSchedule` holds every
+vehicle's telemetry intervals (what SET_MESSAGE_INTERVAL and the stream-rate parameters set).
 """
 
 from __future__ import annotations
 
-import asyncio
-import contextlib
 import logging
 import math
 import struct
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from protocols.wire.faults import FaultConfig
-from sitl.clock import FixedStepper, RealtimeClock
+from protocols.wire.mavlink_ids import Msg, Severity
+from sitl.clock import FixedStepper
+from sitl.config import SitlConfig, SitlError, VehicleSpec
 from sitl.firmware.autopilot import Autopilot, AutopilotConfig
 from sitl.firmware.families import make_autopilot
-from sitl.firmware.flavours import STREAMABLE, Flavour, Msg, Severity
+from sitl.firmware.flavours import STREAMABLE
 from sitl.firmware.requests import Reply, SendMessage, StatusText
 from sitl.link_signing import SetupSigning
-from sitl.mavlink_io import Geodesy, VehicleLink, tlog_record
-from sitl.models import FixedWingParams, MulticopterParams
+from sitl.mavlink_io import VehicleLink, tlog_record
+from sitl.models import FixedWingParams
 from sitl.sensors import (
     LatencyQueue,
     RateGate,
@@ -43,77 +43,7 @@ from sitl.tlog_io import Tlog, open_tlog
 
 log = logging.getLogger(__name__)
 
-ADSB_OFF = SensorConfig(enabled=False)
-OBSTACLES_OFF = SensorConfig(enabled=False)
-MAX_DATAGRAM_B = 1400
-
-
-class SitlError(ValueError):
-    """A configuration the user can fix (bad spawn file, endpoint, options): one line."""
-
-
-@dataclass(frozen=True)
-class Endpoint:
-    """``udpout://HOST:PORT`` (vehicle i sends to PORT+i) or ``udpin://HOST:PORT`` (listens)."""
-
-    mode: str
-    host: str
-    port: int
-
-    def port_of(self, index: int) -> int:
-        return self.port + index
-
-    def url_of(self, index: int) -> str:
-        return f"{self.mode}://{self.host}:{self.port_of(index)}"
-
-
-def parse_endpoint(url: str, vehicles: int) -> Endpoint:
-    """Parse and check ``--mavlink`` for ``vehicles`` vehicles (raises SitlError)."""
-    mode, sep, rest = url.partition("://")
-    if not sep or mode not in ("udpout", "udpin"):
-        raise SitlError(f"--mavlink {url!r}: expected udpout://HOST:PORT or udpin://HOST:PORT")
-    host, colon, port_s = rest.rpartition(":")
-    host = host.strip("[]")
-    if not colon or not host or not port_s.isdigit():
-        raise SitlError(f"--mavlink {url!r}: expected HOST:PORT after {mode}://")
-    port = int(port_s)
-    if not port >= 1 or port + vehicles - 1 > 65535:
-        raise SitlError(
-            f"--mavlink {url!r}: ports {port}..{port + vehicles - 1} are not all in 1..65535"
-        )
-    return Endpoint(mode, host, port)
-
-
-@dataclass(frozen=True)
-class VehicleSpec:
-    """One vehicle at start: its firmware, identity, initial state, sensing and parameters."""
-
-    flavour: Flavour
-    sysid: int
-    pos_enu_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    vel_enu_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    heading_deg: float = 0.0
-    on_ground: bool = True
-    adsb: SensorConfig = ADSB_OFF
-    obstacles: SensorConfig = OBSTACLES_OFF
-    params: dict[str, float] = field(default_factory=dict)
-
-
-@dataclass(frozen=True)
-class SitlConfig:
-    """The whole SITL: home (WGS84, m AMSL), vehicles, physics step, seed, emulation settings."""
-
-    home: Geodesy
-    vehicles: tuple[VehicleSpec, ...]
-    tick_s: float = 0.02
-    seed: int = 0
-    autopilot: AutopilotConfig = field(default_factory=AutopilotConfig)
-    start_unix_s: float | None = None  # tlog and GPS time of t = 0 (None: the wall clock)
-    fw: FixedWingParams | None = None
-    mc: MulticopterParams | None = None
-    faults: FaultConfig | None = None  # injected on the UDP edge by serve (sitl.udp_io)
-    # MAVLink 2 signing key (32 bytes) of every vehicle; None: unsigned until SETUP_SIGNING
-    mavlink_key: bytes | None = None
+MAX_DATAGRAM_B = 1400  # frames joined for the sink up to this size (below a UDP MTU)
 
 
 class StreamSchedule:
@@ -211,10 +141,10 @@ class Sitl:
         for i, s in enumerate(specs):
             cls = make_autopilot(s.flavour.family)
             ap = cls(
-                i,
-                s.flavour,
-                self.swarm,
-                self.schedule.row(i),
+                index=i,
+                flavour=s.flavour,
+                swarm=self.swarm,
+                streams=self.schedule.row(i),
                 sysid=s.sysid,
                 now_s=0.0,
                 config=ap_config,
@@ -232,9 +162,13 @@ class Sitl:
                 if hasattr(ap, "user_mode"):
                     ap.user_mode = ap.mode
             self.autopilots.append(ap)
-        self.links = [VehicleLink(s.sysid, 1, self.geo) for s in specs]
+        self.links = [VehicleLink(sysid=s.sysid, compid=1, geodesy=self.geo) for s in specs]
         self.telemetry = Telemetry(
-            self.geo, self.swarm, self.autopilots, self.links, self.start_unix_s
+            geo=self.geo,
+            swarm=self.swarm,
+            autopilots=self.autopilots,
+            links=self.links,
+            start_unix_s=self.start_unix_s,
         )
         self.stepper = FixedStepper(config.tick_s)
         for link in self.links:  # signing timestamps follow the simulated unix time
@@ -423,31 +357,48 @@ ARDUPLANE_RESPONSE: dict[str, float] = {
 }
 
 
+#: the fixed-wing model's envelope from the firmware's parameters, in FixedWingParams
+#: order (airspeed min, max, cruise, bank limit, climb max, sink max, takeoff altitude)
+FW_ENVELOPE_PARAMS = {
+    "ardupilot": (
+        "AIRSPEED_MIN",
+        "AIRSPEED_MAX",
+        "AIRSPEED_CRUISE",
+        "ROLL_LIMIT_DEG",
+        "TECS_CLMB_MAX",
+        "TECS_SINK_MAX",
+        "TKOFF_ALT",
+    ),
+    "px4": (
+        "FW_AIRSPD_STALL",
+        "FW_AIRSPD_MAX",
+        "FW_AIRSPD_TRIM",
+        "FW_R_LIM",
+        "FW_T_CLMB_MAX",
+        "FW_T_SINK_MAX",
+        "MIS_TAKEOFF_ALT",
+    ),
+}
+
+
 def _fw_params(specs: Sequence[VehicleSpec]) -> FixedWingParams:
     """The fixed-wing model's envelope from the first fixed-wing flavour's parameter defaults."""
     for s in specs:
         if s.flavour.fixed_wing:
             d = {p.name: p.default for p in s.flavour.params}
             d.update(s.params)
-            if s.flavour.is_ardupilot:
-                return FixedWingParams(
-                    airspeed_min_mps=0.9 * d["AIRSPEED_MIN"],
-                    airspeed_max_mps=d["AIRSPEED_MAX"],
-                    cruise_mps=d["AIRSPEED_CRUISE"],
-                    bank_max_rad=math.radians(d["ROLL_LIMIT_DEG"]),
-                    climb_max_mps=d["TECS_CLMB_MAX"],
-                    sink_max_mps=d["TECS_SINK_MAX"],
-                    takeoff_alt_m=d["TKOFF_ALT"],
-                    **ARDUPLANE_RESPONSE,
-                )
+            ardupilot = s.flavour.is_ardupilot
+            names = FW_ENVELOPE_PARAMS["ardupilot" if ardupilot else "px4"]
+            v_min, v_max, cruise, bank_deg, climb, sink, takeoff = (d[n] for n in names)
             return FixedWingParams(
-                airspeed_min_mps=d["FW_AIRSPD_STALL"],
-                airspeed_max_mps=d["FW_AIRSPD_MAX"],
-                cruise_mps=d["FW_AIRSPD_TRIM"],
-                bank_max_rad=math.radians(d["FW_R_LIM"]),
-                climb_max_mps=d["FW_T_CLMB_MAX"],
-                sink_max_mps=d["FW_T_SINK_MAX"],
-                takeoff_alt_m=d["MIS_TAKEOFF_ALT"],
+                airspeed_min_mps=0.9 * v_min if ardupilot else v_min,
+                airspeed_max_mps=v_max,
+                cruise_mps=cruise,
+                bank_max_rad=math.radians(bank_deg),
+                climb_max_mps=climb,
+                sink_max_mps=sink,
+                takeoff_alt_m=takeoff,
+                **(ARDUPLANE_RESPONSE if ardupilot else {}),
             )
     return FixedWingParams()
 
@@ -455,146 +406,3 @@ def _fw_params(specs: Sequence[VehicleSpec]) -> FixedWingParams:
 def _open_tlogs(directory: Path, specs: Sequence[VehicleSpec]) -> list[Tlog]:
     directory.mkdir(parents=True, exist_ok=True)
     return [open_tlog(directory / f"vehicle-{s.sysid}.tlog") for s in specs]
-
-
-# ---------------------------------------------------------------------- real time over UDP
-@dataclass
-class ServeStats:
-    sim_s: float = 0.0
-    wall_s: float = 0.0
-    ticks: int = 0
-    faults: dict[str, dict[str, float]] | None = None  # sitl.udp_io.fault_report at the end
-
-    @property
-    def realtime_factor(self) -> float:
-        return self.sim_s / self.wall_s if self.wall_s > 0 else math.nan
-
-
-async def serve(
-    sitl: Sitl,
-    endpoint: Endpoint,
-    speedup: float,
-    stop: asyncio.Event,
-    on_ready: Callable[[list[str]], None] | None = None,
-) -> ServeStats:
-    """Run ``sitl`` in real time x ``speedup`` over UDP until ``stop`` is set.
-
-    Opens one socket per vehicle (raises ``sitl.udp_io.EndpointError`` on an endpoint it
-    cannot use), calls ``on_ready`` with one line per vehicle, and closes everything (and
-    the tlogs) on the way out.
-    """
-    from sitl.udp_io import fault_report, open_links
-
-    links = await open_links(
-        endpoint, sitl.n, sitl.receive, faults=sitl.config.faults, time_scale=speedup
-    )
-    sitl.sink = lambda i, data: links[i].send(data)
-    stats = ServeStats()
-    try:
-        if on_ready is not None:
-            names = [
-                f"vehicle {link.sysid} ({ap.flavour.name})"
-                for link, ap in zip(sitl.links, sitl.autopilots, strict=True)
-            ]
-            on_ready([f"{names[i]}: {links[i].describe()}" for i in range(sitl.n)])
-        async with asyncio.TaskGroup() as tg:
-            tg.create_task(_realtime_loop(sitl, speedup, stop, stats))
-    finally:
-        stats.faults = fault_report(links)
-        if stats.faults is not None:
-            log.info("fault injection (%s): %s", sitl.config.faults, stats.faults)
-        for link in links:
-            link.close()
-        sitl.close()
-    return stats
-
-
-async def _realtime_loop(
-    sitl: Sitl, speedup: float, stop: asyncio.Event, stats: ServeStats
-) -> None:
-    clock = RealtimeClock(speedup, start_s=sitl.time_s)
-    wall0, sim0 = time.monotonic(), sitl.time_s
-    tick = sitl.config.tick_s
-    while not stop.is_set():
-        target = clock.now_s()
-        behind = target - sitl.time_s
-        if behind > 50 * tick:  # cannot keep up: let simulated time slip instead of bursting
-            clock = RealtimeClock(speedup, start_s=sitl.time_s)
-            target = sitl.time_s + tick
-        for _ in range(min(sitl.stepper.due(target), 50)):
-            sitl.tick()
-            stats.ticks += 1
-        delay = clock.wall_delay_s(sitl.time_s + tick)
-        if delay > 0:
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(stop.wait(), timeout=delay)
-        else:
-            await asyncio.sleep(0)
-    stats.sim_s = sitl.time_s - sim0
-    stats.wall_s = time.monotonic() - wall0
-
-
-class BackgroundSitl:
-    """Runs :func:`serve` in a thread with its own event loop (tests, notebooks, scripts).
-
-    A context manager: ``with BackgroundSitl(config, "udpout://127.0.0.1:PORT", 10) as s:``
-    starts the server and waits until its sockets are open (``s.lines`` holds the endpoint
-    lines); leaving the block stops it, joins the thread and closes sockets and tlogs.
-    The Sitl belongs to the server thread: talk to it over MAVLink only.
-    """
-
-    def __init__(
-        self,
-        config: SitlConfig,
-        mavlink_url: str,
-        speedup: float = 1.0,
-        tlog_dir: Path | None = None,
-    ) -> None:
-        import threading
-
-        self.sitl = Sitl(config, tlog_dir=tlog_dir)
-        self.endpoint = parse_endpoint(mavlink_url, self.sitl.n)
-        self.speedup = speedup
-        self.lines: list[str] = []
-        self.stats: ServeStats | None = None
-        self.error: BaseException | None = None
-        self._ready = threading.Event()
-        self._loop: asyncio.AbstractEventLoop | None = None
-        self._stop: asyncio.Event | None = None
-        self._thread = threading.Thread(target=self._main, name="sitl-server", daemon=True)
-
-    def _main(self) -> None:
-        async def main() -> None:
-            self._loop = asyncio.get_running_loop()
-            self._stop = asyncio.Event()
-
-            def ready(lines: list[str]) -> None:
-                self.lines = lines
-                self._ready.set()
-
-            self.stats = await serve(self.sitl, self.endpoint, self.speedup, self._stop, ready)
-
-        try:
-            asyncio.run(main())
-        except BaseException as exc:
-            self.error = exc
-        finally:
-            self._ready.set()
-
-    def __enter__(self) -> BackgroundSitl:
-        self._thread.start()
-        self._ready.wait(timeout=30.0)
-        if self.error is not None:
-            self._thread.join()
-            raise self.error
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
-
-    def stop(self) -> None:
-        loop, stop = self._loop, self._stop
-        if loop is not None and stop is not None and not loop.is_closed():
-            with contextlib.suppress(RuntimeError):  # the loop already ended
-                loop.call_soon_threadsafe(stop.set)
-        self._thread.join(timeout=30.0)

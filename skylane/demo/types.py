@@ -1,0 +1,53 @@
+"""What several demo modules share: the run's options and its progress report (a leaf).
+
+:class:`DemoOptions` is what ``skylane demo`` asks for; :class:`Progress` is what the
+transports and the ``--fast`` mode report to the progress display while they run.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from protocols.wire.faults import FaultConfig
+
+ROOT = Path(__file__).resolve().parents[2]
+DEFAULT_LINK = ROOT / "examples" / "paper-link.json"
+
+
+@dataclass(frozen=True)
+class DemoOptions:
+    """One demo run (see ``skylane demo --help``; times in simulated seconds or minutes)."""
+
+    minutes: float = 10.0
+    speedup: float = 3.0
+    out: Path = Path("demo-out")
+    per_period: int = 2
+    period_s: float = 20.0
+    fast: bool = False
+    seed: int = 0
+    hosts: int = 2
+    link_path: Path = DEFAULT_LINK
+    rogue_at_s: float | None = None
+    swap_at_s: float | None = None
+    swap_v_hat_mps: tuple[float, float, float] = (15.0, 0.0, 0.0)
+    plots: bool = True
+    faults: FaultConfig | None = None  # --loss, --jitter-ms, ...: see skylane.commands.options
+
+
+@dataclass
+class Progress:
+    """What the progress display shows (updated about 4 times per wall second)."""
+
+    sim_s: float
+    duration_s: float
+    wall_s: float
+    entered: int
+    exited: int
+    inside: int
+    violations: int
+    phase: str = "running"
+
+
+ProgressFn = Callable[[Progress], None]
