@@ -60,7 +60,10 @@ def _fly(f: Flight, n: int, gap_s: float, speed_factor: float) -> list[dict[str,
     f.wait_executors_up()
     tracks_done = [False] * n
     t_hand: list[float] = []
-    deadline = time.monotonic() + 60.0 + 10.0 * n
+    # wall-clock budget for the entries and FLY_S of PX4 time each: generous, since a
+    # starved host slows the SIH below its speed factor (this VM lost 28 % of its CPU to
+    # steal while the suite ran, and three quads then needed ~140 s, measured)
+    deadline = time.monotonic() + 60.0 + 30.0 * n
     next_check = 0.0
     while not all(tracks_done):
         f.alive()
@@ -124,7 +127,7 @@ def test_one_real_px4_quad_flies_the_link(px4_firmware: Path, tmp_path: Path) ->
     summary("px4 quad", wall_s=round(time.monotonic() - t0, 1), **stats)
 
 
-@pytest.mark.timeout(200)
+@pytest.mark.timeout(300)
 def test_three_real_px4_quads_enter_20_s_apart(px4_firmware: Path, tmp_path: Path) -> None:
     t0 = time.monotonic()
     failed: list[str] = []  # every check runs, so that one run's log has all its numbers
