@@ -149,7 +149,11 @@ def test_arduplane_session_takeoff_guided_params_and_streams(
 
     # heading, speed and altitude converge within the model's limits
     accel = 4.0
-    assert c.command_int(43002, 0, 90.0, accel) == Result.ACCEPTED
+    # from a bank inside the new limit: GUIDED's loiter may bank further, and on a starved
+    # host (simulated time slipping) the three commands below can be answered before that
+    # bank has rolled out, which is not what the limit is about (seen in a CI rehearsal)
+    c.wait("ATTITUDE", lambda m: abs(m.roll) < math.atan(accel / 9.80665), timeout_s=15.0)
+    assert c.command_int(Cmd.GUIDED_CHANGE_HEADING, 0, 90.0, accel) == Result.ACCEPTED
     assert c.command_int(43000, 0, 15.0) == Result.ACCEPTED
     assert c.command_int(43001, 0, 0.0, 0.0, 6, 90.0) == Result.ACCEPTED
     max_roll, max_climb = 0.0, 0.0
