@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import json
 import re
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -149,8 +149,3 @@ def zenoh_reason(message: str) -> str:
             text = f"line {pest.group(1)}, column {pest.group(2)}: {expected.group(1)}"
     text = re.sub(r"\s+at /\S+?\.rs:\d+\.?", "", text)
     return " ".join(text.split()).rstrip(".")
-
-
-def sequence_of(endpoints: Sequence[str] | None) -> tuple[str, ...]:
-    """Endpoints as a tuple (click gives tuples, configs lists, callers None)."""
-    return tuple(endpoints or ())
