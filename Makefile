@@ -5,17 +5,20 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint typecheck pytest bench fuzz clean
+.PHONY: demo test lint typecheck pytest bench fuzz clean conformance dist wheel-flight
 
 $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "skylane needs Python 3.11 or newer, found " + sys.version.split()[0])'
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	@echo "skylane: installing the project and its dependencies into $(VENV) (a few minutes the first time; log: $(VENV)/install.log)"
+	@{ $(BIN)/python -m pip install --upgrade pip && $(BIN)/python -m pip install -e '.[dev]'; } \
+		> $(VENV)/install.log 2>&1 || { tail -n 25 $(VENV)/install.log; \
+		echo "skylane: the install failed; the whole log is $(VENV)/install.log" >&2; exit 1; }
 	@touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/skylane demo --out demo-out
+	@echo "skylane: make demo runs: $(BIN)/skylane demo --out demo-out"
+	@$(BIN)/skylane demo --out demo-out
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
@@ -24,8 +27,12 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(BIN)/mypy protocols
 
+# two xdist workers: the firmware flights and transport demos run one after another on one of
+# them (their xdist_group, tests/conftest.py), everything else on the other
 pytest: $(STAMP)
-	$(BIN)/python -m pytest -q
+	@test -x /usr/bin/chromium || [ "$$(id -u)" != 0 ] || { echo "skylane: installing Debian's chromium for the browser tests (tests/web)"; \
+		apt-get update -qq >/dev/null && apt-get install -y -qq --no-install-recommends chromium >/dev/null; }
+	$(BIN)/python -m pytest -q -n 2 --dist loadgroup --durations=15
 
 test: lint typecheck pytest
 
@@ -39,9 +46,28 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/apf.py
 
 clean:
-	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) build dist *.egg-info .pytest_cache .mypy_cache .ruff_cache
 
 # the real ArduPilot / PX4 SITL flights only (skipped without the firmware folder; make test
 # runs them too)
 test-real: $(STAMP)
 	$(BIN)/python -m pytest -q -m real_autopilot tests/real --durations=0
+
+# the wheel and the sdist (dist/), as a user or a companion computer installs them
+dist: $(STAMP)
+	$(BIN)/python -m build --outdir dist .
+
+# the wheel-only onboard install flying one emulated aircraft (tests/deploy; CI runs it
+# inside `make test` since CI=true): prints the install's packages and size
+wheel-flight: $(STAMP)
+	SKYLANE_WHEEL_FLIGHT=1 $(BIN)/python -m pytest -q -p no:cacheprovider tests/deploy/test_wheel_flight.py
+
+# kill -9 and restart the ground and an executor host during a demo through the transports
+# (issue 18; several wall minutes, so not in `make test`)
+chaos: $(STAMP)
+	$(BIN)/python -m pytest -q -p no:cacheprovider -m chaos tests/chaos -s --durations=0
+
+# the differential conformance suite (tests/conformance): client scenarios run against the
+# real firmware and the emulation, transcripts compared (~2 min here; needs ../shared/firmware)
+conformance: $(STAMP)
+	$(BIN)/python -m pytest -q -p no:cacheprovider -m conformance tests/conformance --durations=0

@@ -7,7 +7,9 @@ measured from the moment GLOBAL_POSITION_INT is decoded to the moment the setpoi
 handed to the socket (so it includes waiting for the event loop behind the other executors).
 The pure ``step`` without I/O is timed in the same run as the baseline.
 
-Usage: ``.venv/bin/python benchmarks/executor.py [--seconds 5] [--counts 1,100]``
+Usage: ``.venv/bin/python benchmarks/executor.py [--seconds 5] [--counts 1,100]
+[--flight-logs DIR]`` (with ``--flight-logs`` every executor writes its flight log there, as
+``skylane onboard`` does by default: run with and without it to see what the log costs)
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import logging
 import multiprocessing
 import socket
 import statistics
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -28,6 +31,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from onboard.config import RunnerConfig
 from onboard.executor import step
+from onboard.flightlog.recorder import Recorder
+from onboard.flightlog.writer_io import FlightLogWriter
 from onboard.runner import Runner
 from onboard.startup import start
 from onboard.state import ExecutorConfig, initial_state
@@ -40,12 +45,14 @@ LINK_FILE = ROOT / "examples" / "paper-link.json"
 
 
 class StandIn:
-    """Streams a copter's HEARTBEAT (GUIDED, armed) and position to one executor port."""
+    """Streams a copter's HEARTBEAT (GUIDED, armed) and position to one executor, which
+    sends to its socket (bound to port 0: ``port``; the executor is ``udpout`` to it)."""
 
     def __init__(self, sysid: int, lat: float, lon: float, alt: float) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
         self.sock.setblocking(False)
+        self.port = int(self.sock.getsockname()[1])
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1)
         self.lat, self.lon, self.alt = lat, lon, alt
         self.peer: tuple[str, int] | None = None
@@ -53,7 +60,7 @@ class StandIn:
     def send(self, heartbeat: bool) -> None:
         with contextlib.suppress(BlockingIOError):
             while True:
-                self.sock.recv(65536)  # drain what the executor sent
+                _, self.peer = self.sock.recvfrom(65536)  # drain; answer whoever sent
         if self.peer is None:
             return
         m = self.mav
@@ -66,18 +73,6 @@ class StandIn:
             0, 1000, 0, 65535,
         )  # fmt: skip
         self.sock.sendto(bytes(msg.pack(m)), self.peer)
-
-
-def _free_udp_ports(count: int) -> list[int]:
-    """Distinct free ports (all held open until every one is chosen)."""
-    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(count)]
-    try:
-        for s in socks:
-            s.bind(("127.0.0.1", 0))
-        return [int(s.getsockname()[1]) for s in socks]
-    finally:
-        for s in socks:
-            s.close()
 
 
 def pure_step_s(samples: int = 2000) -> list[float]:
@@ -101,14 +96,37 @@ def pure_step_s(samples: int = 2000) -> list[float]:
     return out
 
 
-def _stream_process(
-    ports: list[int], positions: list[tuple[float, float, float]], stop: Any
-) -> None:
+def recorder_step_s(samples: int = 2000) -> list[float]:
+    """Time of the flight-log recorder after each pure step (as :meth:`Runner.tick` calls it,
+    a sample record every other step, written to a real file), seconds per call."""
+    link = load_link(LINK_FILE)
+    cfg = ExecutorConfig("bench", link.network, AutopilotKind.ARDUCOPTER, route=("L1",))
+    lat, lon, alt = link_to_geodetic(np.array([[100.0, 0.0, 0.0]]), link)
+    offer = ProtocolOffer(0.0, str(LINK_FILE), link.document)
+    t0 = 1.0e9
+    tel = OwnTelemetry(t0, float(lat[0]), float(lon[0]), float(alt[0]), (0.0, 10.0, 0.0))
+    state, _ = step(initial_state(cfg), Inputs(tel, AutopilotStatus(t0, "GUIDED", True),
+                                               protocols=(offer,)), t0, cfg)  # fmt: skip
+    out = []
+    with tempfile.TemporaryDirectory() as tmp:
+        writer = FlightLogWriter(Path(tmp) / "bench.jsonl", {"flight": "bench"}, clock=lambda: t0)
+        recorder = Recorder(writer.write, writer.context)
+        for i in range(samples):
+            now = t0 + 0.05 * i
+            tel_i = OwnTelemetry(now, tel.lat_deg, tel.lon_deg, tel.alt_m, tel.vel_ned_mps)
+            inputs = Inputs(tel_i, AutopilotStatus(now, "GUIDED", True))
+            before = state
+            state, result = step(state, inputs, now, cfg)
+            start_s = time.perf_counter()
+            recorder.step(before, inputs, state, result, now, sent=result.guidance is not None)
+            out.append(time.perf_counter() - start_s)
+        writer.close()
+    return out
+
+
+def _stream_process(stand_ins: list[StandIn], stop: Any) -> None:
     """The stand-in autopilots, in their own process (as real autopilots are): 20 Hz each,
-    spread evenly over the period."""
-    stand_ins = [StandIn(i + 1, *pos) for i, pos in enumerate(positions)]
-    for s, port in zip(stand_ins, ports, strict=True):
-        s.peer = ("127.0.0.1", port)
+    spread evenly over the period, each to whoever sent to it (its executor)."""
     period = 0.05
     start_s = time.monotonic()
     tick = 0
@@ -124,17 +142,22 @@ def _stream_process(
         s.sock.close()
 
 
-async def run_executors(count: int, seconds: float) -> list[float]:
+async def run_executors(count: int, seconds: float, logs: Path | None = None) -> list[float]:
     link = load_link(LINK_FILE)
     lat, lon, alt = link_to_geodetic(
         np.column_stack([np.linspace(50, 950, count), np.zeros(count), np.zeros(count)]), link
     )
     positions = [(float(lat[i]), float(lon[i]), float(alt[i])) for i in range(count)]
-    ports = _free_udp_ports(count)
+    # bound here (port 0: no port is chosen and then taken by another process, the
+    # "Address already in use" race), inherited by the forked child that streams from them
+    stand_ins = [StandIn(i + 1, *pos) for i, pos in enumerate(positions)]
+    ports = [s.port for s in stand_ins]
     ctx = multiprocessing.get_context("fork")  # the child only sends UDP; no threads here
     proc_stop = ctx.Event()
-    proc = ctx.Process(target=_stream_process, args=(ports, positions, proc_stop), daemon=True)
+    proc = ctx.Process(target=_stream_process, args=(stand_ins, proc_stop), daemon=True)
     proc.start()
+    for s in stand_ins:
+        s.sock.close()  # the child's copies stream; the parent's are not used
     stop = asyncio.Event()
     latencies: list[float] = []
     runners: list[Runner] = []
@@ -142,7 +165,7 @@ async def run_executors(count: int, seconds: float) -> list[float]:
         async with contextlib.AsyncExitStack() as stack, asyncio.TaskGroup() as tg:
             for i, port in enumerate(ports):
                 cfg = RunnerConfig(
-                    mavlink=f"udpin://127.0.0.1:{port}",
+                    mavlink=f"udpout://127.0.0.1:{port}",
                     vehicle=f"v{i}",
                     network=link.network,
                     route=("L1",),
@@ -150,6 +173,7 @@ async def run_executors(count: int, seconds: float) -> list[float]:
                     protocol_files=(str(LINK_FILE),),
                     autopilot=AutopilotKind.ARDUCOPTER,
                     connect_timeout_s=30.0,
+                    flight_log=None if logs is None else str(logs / f"v{i}.jsonl"),
                 )
                 runner = await start(cfg, stack)
                 runners.append(runner)
@@ -175,13 +199,18 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=5.0)
     parser.add_argument("--counts", default="1,100")
+    parser.add_argument("--flight-logs", type=Path, help="each executor writes a flight log here")
     args = parser.parse_args()
     logging.basicConfig(level=logging.ERROR)
     base = pure_step_s()
     b50, b99 = _pct(base, 50), _pct(base, 99)
     print(f"pure step (no I/O): p50 {b50 * 1e3:.3f} ms  p99 {b99 * 1e3:.3f} ms  (baseline)")
+    rec = recorder_step_s()
+    r_mean, b_mean = statistics.fmean(rec), statistics.fmean(base)
+    print(f"flight-log recorder after each step: p50 {_pct(rec, 50) * 1e3:.3f} ms  mean "
+          f"{r_mean * 1e3:.3f} ms ({r_mean / b_mean:.1%} of the pure step's mean)")  # fmt: skip
     for count in (int(c) for c in args.counts.split(",")):
-        lat = asyncio.run(run_executors(count, args.seconds))
+        lat = asyncio.run(run_executors(count, args.seconds, args.flight_logs))
         if not lat:
             print(f"{count:4d} executors: no setpoints sent")
             continue

@@ -98,6 +98,27 @@ class Decision:
     def to_json(self) -> bytes:
         return json.dumps(self.to_document(), separators=(",", ":")).encode()
 
+    @classmethod
+    def from_document(cls, doc: dict[str, Any]) -> Decision:
+        """The decision :meth:`to_document` wrote (the journal keeps it)."""
+
+        def num(key: str) -> float:
+            x = doc.get(key)
+            return math.nan if x is None else float(x)
+
+        return cls(
+            bool(doc["granted"]),
+            num("slot_unix_s"),
+            str(doc.get("reason", "")),
+            str(doc.get("link", "")),
+            tuple(str(v) for v in doc.get("vehicles", ())),
+            num("kappa"),
+            num("gamma"),
+            num("entry_energy"),
+            num("predicted_h"),
+            num("c_star"),
+        )
+
 
 @dataclass
 class _Event:
@@ -170,6 +191,24 @@ class Admission:
     def adopt_bookings(self, other: Admission) -> None:
         """Keep the entry events and grants of ``other`` (the same link before a swap)."""
         self._events, self._granted = other._events, other._granted
+
+    def restore(self, q_m: FloatArray, p_mps: FloatArray, decision: Decision) -> None:
+        """Book again a grant made before a restart (the journal's): its vehicles hold their
+        places in its entry event, which no later request can take, and a retried request
+        gets this same decision."""
+        if not decision.granted or any(v in self._granted for v in decision.vehicles):
+            return
+        event = next((e for e in self._events if e.t_unix_s == decision.slot_unix_s), None)
+        if event is None:
+            event = _Event(decision.slot_unix_s)
+            self._events.append(event)
+            self._events.sort(key=lambda e: e.t_unix_s)
+        event.vehicles += list(decision.vehicles)
+        event.q_m += [np.asarray(q, dtype=np.float64) for q in q_m]
+        event.p_mps += [np.asarray(p, dtype=np.float64) for p in p_mps]
+        event.energy = decision.entry_energy if math.isfinite(decision.entry_energy) else 0.0
+        for v in decision.vehicles:
+            self._granted[v] = decision
 
     def grant_of(self, vehicle: str) -> Decision | None:
         """The latest grant to ``vehicle``, if any."""

@@ -74,6 +74,8 @@ class AlertBook:
         self.clear_after_s = float(clear_after_s)
         self._last_seen: dict[tuple[str, str], float] = {}
         self.history: list[Alert] = []
+        #: (kind, vehicle) of the episodes the last :meth:`observe` closed
+        self.closed: list[tuple[str, str]] = []
 
     def observe(self, alerts: list[Alert], now: float) -> list[Alert]:
         """Record the conditions seen at ``now``; return the alerts that start an episode."""
@@ -84,12 +86,21 @@ class AlertBook:
             if last is None or now - last > self.clear_after_s:
                 new.append(alert)
             self._last_seen[key] = now
+        self.closed = []
         for key, last in list(self._last_seen.items()):
             if now - last > self.clear_after_s:
                 del self._last_seen[key]
+                self.closed.append(key)
         self.history += new
         del self.history[:-1000]
         return new
+
+    def reopen(self, alert: Alert, now: float) -> None:
+        """Take back an episode that was open when the ground stopped (its journal): it
+        stays open, unpublished again, until its condition has been absent for
+        ``clear_after_s`` from ``now``."""
+        self._last_seen[(alert.kind, alert.vehicle)] = now
+        self.history.append(alert)
 
     def active(self) -> list[tuple[str, str]]:
         """(kind, vehicle) of every open episode."""

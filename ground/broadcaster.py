@@ -8,8 +8,9 @@ swapped or reloaded link that changed gets ``max(its own version, current + 1)``
 
 from __future__ import annotations
 
+import hashlib
 import json
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import replace
 from typing import Any
 
@@ -35,6 +36,18 @@ def protocol_bytes(link: Link, signer: Signer | None = None) -> bytes:
         return signer.encode(link)
     doc = link_to_document(link)
     return json.dumps(doc, sort_keys=True, separators=(",", ":"), allow_nan=False).encode()
+
+
+def _with_version(link: Link, version: int) -> Link:
+    doc = dict(link.document) or link_to_document(link)
+    doc["version"] = version
+    return replace(link, version=version, document=doc)
+
+
+def content_digest(link: Link) -> str:
+    """SHA-256 of a link's protocol less its version (equal digests: the same protocol)."""
+    text = json.dumps(_comparable(link), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def _comparable(link: Link) -> dict[str, Any]:
@@ -74,6 +87,8 @@ class Broadcaster:
             lid: self._encode(lk) for lid, lk in self._links.items()
         }
         self._routes: dict[str, tuple[tuple[str, ...], int]] = {}
+        #: per link, the highest version ever published (a journal's, after a restart)
+        self._floor: dict[str, int] = {lid: lk.version for lid, lk in self._links.items()}
         for vehicle, links in (routes or {}).items():
             self.set_route(vehicle, links)
 
@@ -106,6 +121,10 @@ class Broadcaster:
         """Every link's current protocol, in file order."""
         return [self.protocol_publication(lid) for lid in self._links]
 
+    def route_entry(self, vehicle: str) -> tuple[tuple[str, ...], int]:
+        """A vehicle's route and its route version."""
+        return self._routes[vehicle]
+
     def route_publication(self, vehicle: str) -> Publication:
         links, version = self._routes[vehicle]
         doc = route_document(self.name, vehicle, links, version)
@@ -113,6 +132,49 @@ class Broadcaster:
 
     def route_publications(self) -> list[Publication]:
         return [self.route_publication(v) for v in self._routes]
+
+    # -- a restart ----------------------------------------------------------------------
+
+    def resume(
+        self, published: Mapping[str, tuple[Link, bytes]], keep: Collection[str] = ()
+    ) -> list[str]:
+        """Continue from what an earlier run published (link id -> (link, exact bytes)).
+
+        For a link in ``keep`` the published protocol stands (an operator's swap survives a
+        restart when the network file was not edited meanwhile); for the others the file's.
+        One that equals the published protocol keeps its version and bytes; one that does not
+        (or whose bytes would differ, e.g. another signing key) gets a version above the
+        published one, never an older or repeated number. Returns the ids of links whose
+        version is new (the caller records them).
+        """
+        fresh: list[str] = []
+        for lid, (old, _) in published.items():
+            self._floor[lid] = max(self._floor.get(lid, 0), old.version)
+        for lid, link in list(self._links.items()):
+            record = published.get(lid)
+            if record is not None:
+                old, payload = record
+                if lid in keep:
+                    link = old
+                if _comparable(old) == _comparable(link) and self._encode(old) == payload:
+                    self._links[lid], self._payloads[lid] = old, payload
+                    continue
+                if link.version <= old.version:
+                    link = _with_version(link, old.version + 1)
+            self._install(link)
+            fresh.append(lid)
+        return fresh
+
+    def restore_routes(self, routes: Mapping[str, tuple[Sequence[str], int]]) -> list[str]:
+        """Take back routes (vehicle -> (links, route version)); returns the vehicles whose
+        route no longer fits the network and was dropped."""
+        dropped = []
+        for vehicle, (links, version) in routes.items():
+            if route_problems(vehicle, links, self.network):
+                dropped.append(vehicle)
+                continue
+            self._routes[vehicle] = (tuple(links), int(version))
+        return dropped
 
     # -- changes ------------------------------------------------------------------------
 
@@ -159,10 +221,9 @@ class Broadcaster:
         problems += self._junction_problems(link)
         if problems:
             raise ProtocolRejected(problems, source)
-        if link.version <= current.version:
-            new_doc = dict(link.document) or link_to_document(link)
-            new_doc["version"] = current.version + 1
-            link = replace(link, version=current.version + 1, document=new_doc)
+        floor = max(current.version, self._floor.get(link.link_id, 0))
+        if link.version <= floor:
+            link = _with_version(link, floor + 1)
         self._install(link)
         return link
 
@@ -189,10 +250,9 @@ class Broadcaster:
             if current is not None and _comparable(current) == _comparable(link):
                 links[lid] = current
                 continue
-            if current is not None and link.version <= current.version:
-                doc = dict(link.document) or link_to_document(link)
-                doc["version"] = current.version + 1
-                link = replace(link, version=current.version + 1, document=doc)
+            floor = max(self._floor.get(lid, 0), -1 if current is None else current.version)
+            if link.version <= floor:
+                link = _with_version(link, floor + 1)
             links[lid] = link
             changed.append(lid)
         self._network = network
@@ -200,12 +260,14 @@ class Broadcaster:
         self._payloads = {lid: self._payloads[lid] for lid in links if lid not in changed}
         for lid in changed:
             self._payloads[lid] = self._encode(links[lid])
+            self._floor[lid] = max(self._floor.get(lid, 0), links[lid].version)
         self._payloads = {lid: self._payloads[lid] for lid in links}
         return changed
 
     def _install(self, link: Link) -> None:
         self._links[link.link_id] = link
         self._payloads[link.link_id] = self._encode(link)
+        self._floor[link.link_id] = max(self._floor.get(link.link_id, 0), link.version)
 
     def _junction_problems(self, link: Link) -> list[Problem]:
         problems: list[Problem] = []

@@ -18,7 +18,9 @@ the monitor computes min pairwise separation (cKDTree nearest neighbour), min an
   over from a link it was authorised in whose ``next`` lists this one;
 * ``stale``: no state for ``stale_after_s`` of ground time (unless it said EXITED);
 * ``malfunction``: the vehicle's velocity changes in a way the APF law does not explain,
-  for a sustained window (:mod:`ground.malfunction` documents the criterion).
+  for a sustained window (:mod:`ground.malfunction` documents the criterion); the law is
+  taken on simultaneous positions, every vehicle's last state (lost or late ones too)
+  carried at constant velocity to the newest one's time.
 """
 
 from __future__ import annotations
@@ -147,6 +149,7 @@ class Monitor:
         self._tracks: dict[str, MotionTrack] = {}
         self._grants: dict[tuple[str, str], float] = {}  # (vehicle, link) -> slot time
         self._ok_inside: dict[str, tuple[str, float]] = {}
+        self._resumed: set[tuple[str, str]] = set()  # grants kept through a restart
         self._metrics: dict[str, LinkMetrics] = {
             lid: self._empty(lk) for lid, lk in self._links.items()
         }
@@ -175,9 +178,17 @@ class Monitor:
         self._vehicles[state.vehicle] = _Vehicle(state, now)
         return True
 
-    def authorise(self, vehicle: str, link_id: str, slot_unix_s: float) -> None:
-        """Record an admission grant: ``vehicle`` may be inside ``link_id`` from its slot."""
+    def authorise(
+        self, vehicle: str, link_id: str, slot_unix_s: float, *, resumed: bool = False
+    ) -> None:
+        """Record an admission grant: ``vehicle`` may be inside ``link_id`` from its slot.
+
+        ``resumed``: a grant taken back from the journal after a restart; the vehicle may
+        have entered on time long ago, so being inside later than the slot's tolerance is
+        not a rogue entry (this ground did not see it enter)."""
         self._grants[(vehicle, link_id)] = slot_unix_s
+        if resumed:
+            self._resumed.add((vehicle, link_id))
 
     # -- queries ------------------------------------------------------------------------
 
@@ -194,6 +205,12 @@ class Monitor:
             return None
         q, p = self._to_link(link, [v.state])
         return q[0], p[0]
+
+    def flying_in(self, vehicle: str) -> str:
+        """The link ``vehicle`` is inside with its authorisation, as of the last tick, else
+        ``""`` (an executor restarted in flight asks again: its grant still stands)."""
+        v = self._vehicles.get(vehicle)
+        return v.link if v is not None and v.authorised and not self._is_stale(v) else ""
 
     def metrics(self, link_id: str) -> LinkMetrics:
         return self._metrics[link_id]
@@ -378,11 +395,17 @@ class Monitor:
             return []
         # Neighbours include every fresh vehicle near the link, not only those inside.
         others = [vid for vid, v in fresh.items() if v.link != lid]
+        qa, pa = q, p
         if others:
             qo, po = self._to_link(link, [fresh[o].state for o in others])
-            u = self._accel(np.vstack([q, qo]), np.vstack([p, po]), link)[: len(ids)]
-        else:
-            u = self._accel(q, p, link)
+            qa, pa = np.vstack([q, qo]), np.vstack([p, po])
+        # the law on simultaneous positions: every state (lost and late ones alike) carried
+        # at constant velocity to the newest state's time (at most stale_after_s + 0.5 s),
+        # so that the pair forces see where the neighbours are, not where they were
+        t_all = np.array([fresh[v].state.t_unix_s for v in [*ids, *others]])
+        horizon = self.config.stale_after_s + 0.5
+        dt = np.clip(t_all.max() - t_all, 0.0, horizon)
+        u = self._accel(qa + pa * dt[:, None], pa, link)[: len(ids)]
         alerts = []
         for k in updated:
             vid = ids[k]
@@ -420,12 +443,14 @@ class Monitor:
             slot = self._grants.get((vid, lid))
             early = slot is not None and now < slot - cfg.early_entry_tolerance_s
             late = slot is not None and now > slot + cfg.late_entry_tolerance_s
-            if slot is not None and not early and not late:
+            if slot is not None and not early and (not late or (vid, lid) in self._resumed):
                 ok = True
             prev = self._ok_inside.get(vid)
-            if prev is not None and now - prev[1] <= cfg.handover_grace_s:
+            if prev is not None and prev[0] == lid and now - prev[1] <= cfg.forget_after_s:
+                ok = True  # seen again in the link it was authorised in (after a gap: stale)
+            elif prev is not None and now - prev[1] <= cfg.handover_grace_s:
                 prev_link = self._links.get(prev[0])
-                if prev[0] == lid or (prev_link is not None and lid in prev_link.next_links):
+                if prev_link is not None and lid in prev_link.next_links:
                     ok = True
             if ok:
                 self._ok_inside[vid] = (lid, now)

@@ -80,6 +80,9 @@ class GroundNode:
             s.declare_queryable(topics.swaps_selector(net), self._on_swap),
             s.declare_queryable(topics.route_commands_selector(net), self._on_route_command),
             s.declare_subscriber(topics.states_selector(net), self._on_state),
+            # executors see the ground go (kill -9 included: the session's link drops) and
+            # come back, and then ask for protocols and routes again
+            s.liveliness().declare_token(topics.GROUND_ALIVE.key(net)),
         ]
         self.publish(self.station.protocol_publications())
         self.publish(self.station.route_publications())

@@ -4,7 +4,8 @@
 :func:`executor_config` turns it into the pure executor's configuration for the autopilot
 met, :func:`protocol_verifier` into the check every received protocol passes, and
 :func:`read_protocol_files` loads ``--protocol`` documents. :func:`zenoh_settings` is the
-Zenoh side of the flags (``protocols.wire.zenoh_config``).
+Zenoh side of the flags (``protocols.wire.zenoh_config``), :func:`flight_log_header` what the
+flight log says of the run in its first record.
 """
 
 from __future__ import annotations
@@ -62,6 +63,12 @@ class RunnerConfig:
     # --mavlink-key: MAVLink 2 signing key file; sign everything, accept only signed frames
     mavlink_key: str | None = None
     setup_signing: bool = False  # --setup-signing: first give the autopilot the key
+    # --flight-log: the JSON Lines file of what this run received and decided (None: no log;
+    # the command line resolves a directory and the default, onboard.flightlog.writer_io)
+    flight_log: str | None = None
+    flight_log_max_mb: float = 16.0  # --flight-log-max-mb: rotate at this size, MiB
+    flight_log_keep: int = 8  # --flight-log-keep: newest files kept
+    tlog: str | None = None  # --tlog: every MAVLink frame of the autopilot link
 
 
 def protocol_verifier(cfg: RunnerConfig) -> Verifier:
@@ -139,3 +146,33 @@ def zenoh_settings(cfg: RunnerConfig) -> ZenohSettings:
     return ZenohSettings(
         connect=cfg.zenoh_connect, listen=cfg.zenoh_listen, config_file=cfg.zenoh_config
     )
+
+
+def flight_log_header(cfg: RunnerConfig, flight: str, started_unix_s: float) -> dict[str, object]:
+    """The run's fields of every flight-log header (docs/flight-logs.md)."""
+    from importlib import metadata
+
+    try:
+        version = metadata.version("skylane")
+    except metadata.PackageNotFoundError:
+        version = "unknown"
+    return {
+        "flight": flight,
+        "vehicle": cfg.vehicle,
+        "network": cfg.network,
+        "software": f"skylane {version}",
+        "started_unix_s": started_unix_s,
+        "config": {
+            "mavlink": cfg.mavlink,
+            "route": list(cfg.route),
+            "autopilot": None if cfg.autopilot is None else str(cfg.autopilot),
+            "failsafe_action": str(cfg.failsafe_action),
+            "exit_action": str(cfg.exit_action),
+            "required_sources": list(cfg.required_sources),
+            "require_admission": cfg.require_admission,
+            "trust": cfg.trust_dir is not None,
+            "mavlink_signed": cfg.mavlink_key is not None,
+            "zenoh": cfg.zenoh,
+            "lead_s": cfg.lead_s,
+        },
+    }

@@ -59,6 +59,9 @@ from protocols.control.potentials import wall_distances_m
 from protocols.document.geometry import in_junction, inside_tube
 from protocols.document.link import Link
 
+#: how far the clock may step back between two steps and still be one time line, s
+CLOCK_BACKSTEP_S = 0.1
+
 
 def _absorb(
     state: ExecutorState, inputs: Inputs, now_s: float, config: ExecutorConfig
@@ -138,6 +141,8 @@ def _fail(
     """Go to FAILSAFE: log it, alert after this step's other ``alerts``, hand back as told."""
     text = f"FAILSAFE {trigger.kind}: {trigger.reason}"
     action = "" if trigger.hand_back is None else f"; handing back with {trigger.hand_back}"
+    if trigger.kind == "pilot":  # a mode set by a GCS or the RC: nothing more is sent
+        action = "; the pilot has the aircraft: no more commands"
     log.append(LogLine(now_s, "error", text + action))
     new = _go(
         state,
@@ -185,6 +190,7 @@ def step(
         ``Outputs.guidance`` is set exactly when the adapter must send setpoints this step.
     """
     state, log, alerts = _absorb(state, inputs, now_s, config)
+    state = _watch_ground(state, now_s, config, log)
     engage_mode = requested_mode(config.autopilot, ModeRequest.ENGAGE)
     if state.phase in (Phase.EXITED, Phase.FAILSAFE):
         return state, Outputs(alerts=tuple(alerts), log=tuple(log))
@@ -206,6 +212,40 @@ def step(
     if state.phase is Phase.WAITING:
         return _waiting(state, now_s, config, log, alerts)
     return _commanding(state, now_s, config, engage_mode, log, alerts)
+
+
+def _watch_ground(
+    state: ExecutorState, now_s: float, config: ExecutorConfig, log: list[LogLine]
+) -> ExecutorState:
+    """Note a ground outage and its end (source ``ground``: its liveliness token).
+
+    Nothing else changes: through an outage the executor flies the protocol it holds until
+    its ``valid_until`` (then the protocol failsafe, as without a ground), with neighbours
+    from ADS-B and the vehicles it still hears; when the ground is back, the Zenoh edge asks
+    again for the protocols and the route (a late joiner), which the cache takes only if
+    newer (a restarted ground that resumed its journal publishes the same version).
+    """
+    seen = state.source_seen_s.get("ground")
+    if seen is None:
+        return state
+    silent = now_s - seen > config.ground_silent_after_s
+    if silent and state.ground_silent_since_s is None:
+        lid = state.link_id or (state.route[0] if state.route else "")
+        link = state.cache.links.get(lid)
+        held = (
+            "no protocol held yet"
+            if link is None
+            else f"flying {lid} v{link.version} as held until its valid_until "
+            f"({link.valid_until_unix_s - now_s:.0f} s left), then the protocol failsafe"
+        )
+        log.append(LogLine(now_s, "warning", f"ground silent for {now_s - seen:.1f} s: {held}"))
+        return evolve(state, ground_silent_since_s=seen)
+    if not silent and state.ground_silent_since_s is not None:
+        out_s = now_s - state.ground_silent_since_s
+        log.append(LogLine(now_s, "warning", f"ground back after {out_s:.1f} s: protocols and "
+                           "route asked again (late joiner)"))  # fmt: skip
+        return evolve(state, ground_silent_since_s=None)
+    return state
 
 
 def _waiting(
@@ -376,7 +416,12 @@ def _law(
             state.neighbours, q_now, link, now_s, merge_m=config.neighbour_merge_m
         )
         u = protocol_acceleration(q_now, p, q_nb, link)
-    fresh = state.guidance_s is not None and 0.0 < now_s - state.guidance_s <= 1.0
+    # the references go on from the last guidance unless it is over a second old. A step on
+    # the same clock reading, or one a little behind it (the demo's shared clock stalls with
+    # a starved SITL and its extrapolation may step back by up to 50 ms), adds nothing; it
+    # used to reset them to v + a lead, which held a fixed-wing at its speed (issue 18)
+    since_s = None if state.guidance_s is None else now_s - state.guidance_s
+    fresh = since_s is not None and -CLOCK_BACKSTEP_S <= since_s <= 1.0
     return to_guidance(
         u,
         telemetry,
@@ -389,7 +434,7 @@ def _law(
         speed_ref_mps=state.speed_ref_mps if fresh else None,
         climb_ref_mps=state.climb_ref_mps if fresh else None,
         alt_ref_m=state.alt_ref_m if fresh else None,
-        dt_s=now_s - state.guidance_s if fresh and state.guidance_s is not None else 0.0,
+        dt_s=max(since_s, 0.0) if fresh and since_s is not None else 0.0,
     )
 
 

@@ -8,6 +8,9 @@ and, without one, every ``1 / rate_hz`` s (so stale telemetry is noticed); posit
 never come faster than ``max_rate_hz``. A watchdog task hands control back if the step loop
 itself stops (ArduPlane has no GUIDED timeout of its own). Every time read goes through the
 injected clocks. Opening the links and meeting the autopilot is :mod:`onboard.startup`'s.
+With a flight log (``recorder``, :mod:`onboard.flightlog`) each step, command and ACK is
+recorded after the setpoints have gone out, and a timer flushes the log files at least
+every second.
 """
 
 from __future__ import annotations
@@ -19,12 +22,15 @@ import logging
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from typing import Protocol
 
 from onboard.autopilot.adapters import STREAMS, Adapter, AdapterMemo, stream_requests
 from onboard.autopilot.commands import EXECUTOR_COMMANDS
 from onboard.clock import monotonic_s
 from onboard.config import RunnerConfig
 from onboard.executor import step
+from onboard.flightlog.recorder import Recorder
+from onboard.flightlog.writer_io import FLUSH_CHECK_S
 from onboard.neighbours import SightingTally
 from onboard.ports import MavlinkPort, ZenohPort
 from onboard.state import COMMANDING, ExecutorConfig, ExecutorState, Phase
@@ -33,6 +39,14 @@ from protocols.wire.mavlink_ids import Msg
 from protocols.wire.state import VehicleState
 
 log = logging.getLogger("skylane.onboard")
+
+
+class Flushable(Protocol):
+    """A log file the runner flushes: ``onboard.flightlog.writer_io`` writers."""
+
+    def flush(self) -> None: ...
+
+    def flush_due(self) -> None: ...
 
 
 @dataclass
@@ -79,6 +93,9 @@ class Runner:
     # GLOBAL_POSITION_INT at the autopilot's ~1 Hz default, too slow to fly on
     stream_check_s: float = 1.0
     stream_requests_sent: int = 0
+    # the flight log (onboard.flightlog): None when off; log_files are flushed by a timer
+    recorder: Recorder | None = None
+    log_files: list[Flushable] = field(default_factory=list)
 
     def tick(self) -> Outputs:
         """One step: drain inputs, step, send commands, publish alerts and state."""
@@ -94,6 +111,7 @@ class Runner:
             neighbours += z_neighbours
             if z_seen is not None:
                 seen = (("zenoh", z_seen),)
+            seen += getattr(self.zio, "ground_seen", tuple)()  # a ground outage (issue 18)
         self.tally.add(neighbours, now)
         if now - self._last_tally_s >= self.tally_period_s:
             self.log_tally(now)
@@ -113,14 +131,19 @@ class Runner:
                 log.warning("autopilot refused command %d (MAV_RESULT %d)", ack.command, ack.result)
         new_position = store.position_count != self._seen_positions
         self._seen_positions = store.position_count
-        previous_route = self.state.route
+        before = self.state
         self.state, out = step(self.state, inputs, now, self.config)
         self.tally.step(self.state.neighbours.entries)
-        if self.zio is not None and self.state.route != previous_route:
+        if self.zio is not None and self.state.route != before.route:
             self.zio.watch_links(self.state.route)
         sent = self.apply(out, now)
         if new_position and sent:
             self.latencies_s.append(self.wall() - store.position_wall_s)
+        recorder = self.recorder
+        if recorder is not None:  # after the setpoints went out: never delays them
+            recorder.step(before, inputs, self.state, out, now, sent=sent)
+            if acks:
+                recorder.acks(acks, now)
         self.last_out = out
         self.last_tick_s = now
         tick_wall_s = self.watchdog_clock()
@@ -138,7 +161,10 @@ class Runner:
         for line in out.log:
             getattr(log, line.level)("%s: %s", self.cfg.vehicle, line.text)
         if out.mode_request is not None:
-            self.mav.send_command(self.adapter.mode_command(out.mode_request))
+            mode_cmd = self.adapter.mode_command(out.mode_request)
+            self.mav.send_command(mode_cmd)
+            if self.recorder is not None:
+                self.recorder.command(mode_cmd, now, request=str(out.mode_request))
         sent = False
         # 10% slack so that a 20 Hz telemetry stream is not thinned to 10 Hz by jitter
         due = now - self._last_setpoint_s >= 0.9 * self.adapter.setpoint_period_s
@@ -152,6 +178,8 @@ class Runner:
             )
             for cmd in commands:
                 self.mav.send_command(cmd)
+            if self.recorder is not None:
+                self.recorder.setpoints(commands)
             self._last_setpoint_s = now
             sent = True
         if self.zio is not None:
@@ -201,8 +229,9 @@ class Runner:
         self.seq += 1
         self.last_state_pub_s = now
 
-    def hand_back(self, why: str, *, level: int = logging.ERROR) -> None:
-        """Stop commanding and hand back with the failsafe action (shutdown, watchdog)."""
+    def hand_back(self, why: str, *, level: int = logging.ERROR, kind: str = "watchdog") -> None:
+        """Stop commanding and hand back with the failsafe action (``kind`` shutdown or
+        watchdog)."""
         if self.state.phase in COMMANDING:
             log.log(
                 level,
@@ -211,8 +240,15 @@ class Runner:
                 why,
                 self.cfg.failsafe_action,
             )
-            self.mav.send_command(self.adapter.mode_command(self.cfg.failsafe_action))
+            cmd = self.adapter.mode_command(self.cfg.failsafe_action)
+            self.mav.send_command(cmd)
+            before = self.state
             self.state = replace(self.state, phase=Phase.FAILSAFE, engaged=False)
+            if self.recorder is not None:
+                now = self.clock()
+                action = str(self.cfg.failsafe_action)
+                self.recorder.command(cmd, now, request=action)
+                self.recorder.handed_back(before, self.state, kind, why, action, now)
 
     async def run(self, stop: asyncio.Event) -> None:
         try:
@@ -221,11 +257,25 @@ class Runner:
                 steps = tg.create_task(self._steps(stop))
                 tg.create_task(self._watchdog(stop))
                 tg.create_task(self._streams(stop))
+                if self.log_files:
+                    tg.create_task(self._flush_logs(stop))
                 # the step loop may wait up to 1 / rate_hz for telemetry: stop it at once
                 tg.create_task(self._cancel_on(stop, steps))
         finally:
             self.log_tally(self.clock())
-            self.hand_back("executor stopping", level=logging.WARNING)
+            self.hand_back("executor stopping", level=logging.WARNING, kind="shutdown")
+            if self.recorder is not None:
+                self.recorder.stop(self.state, "executor stopping", self.clock())
+            for f in self.log_files:
+                f.flush()
+
+    async def _flush_logs(self, stop: asyncio.Event) -> None:
+        """Flush the flight log and tlog whose oldest unwritten record is due (wall time)."""
+        while not stop.is_set():
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(stop.wait(), FLUSH_CHECK_S)
+            for f in self.log_files:
+                f.flush_due()
 
     @staticmethod
     async def _cancel_on(stop: asyncio.Event, task: asyncio.Task[None]) -> None:
@@ -280,6 +330,8 @@ class Runner:
                          self.cfg.vehicle, rate_hz, wanted_hz)  # fmt: skip
                 for request in stream_requests():
                     self.mav.send_command(request)
+                    if self.recorder is not None:
+                        self.recorder.command(request, now, request="stream")
                 self.stream_requests_sent += 1
             t0, n0 = now, store.position_count
 

@@ -5,7 +5,11 @@
 for its HEARTBEAT, asks for the telemetry streams and the airspeed-envelope parameters, then
 opens the Zenoh session (:mod:`onboard.zenoh_io`) and waits for a peer or router at its
 connect endpoints. :func:`build_runner` makes the runner for a link that has met its
-autopilot (a lockstep harness calls it directly, ``skylane.lockstep``). Every wait is a
+autopilot (a lockstep harness calls it directly, ``skylane.lockstep``). With
+``--tlog`` the tlog opens first (it records the whole link, the first HEARTBEAT included);
+with ``--flight-log`` its directory is checked first (a path that cannot be written fails
+before any wait) and the file opens once the autopilot is met, so a service restarting while
+its autopilot is off leaves no empty logs (:mod:`onboard.flightlog`). Every wait is a
 deadline on the injected wall clock; every failure a user can fix is one line (a
 :class:`~protocols.errors.UserError`, exit 2).
 """
@@ -16,6 +20,7 @@ import asyncio
 import contextlib
 import logging
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 from onboard.autopilot.adapters import (
     Adapter,
@@ -28,9 +33,17 @@ from onboard.clock import AutopilotClock, monotonic_s, unix_s
 from onboard.config import (
     RunnerConfig,
     executor_config,
+    flight_log_header,
     protocol_verifier,
     read_protocol_files,
     zenoh_settings,
+)
+from onboard.flightlog.recorder import Recorder
+from onboard.flightlog.writer_io import (
+    FlightLogWriter,
+    TlogWriter,
+    check_rotation,
+    check_writable,
 )
 from onboard.ports import MavlinkPort, ZenohPort
 from onboard.runner import Runner
@@ -54,8 +67,10 @@ def build_runner(
     *,
     clock: Callable[[], float] = unix_s,
     wall: Callable[[], float] = monotonic_s,
+    flight_log: FlightLogWriter | None = None,
 ) -> Runner:
-    """A runner for a link that has met its autopilot (HEARTBEAT seen, parameters read).
+    """A runner for a link that has met its autopilot (HEARTBEAT seen, parameters read),
+    recording into ``flight_log`` when given.
 
     Raises
     ------
@@ -89,6 +104,12 @@ def build_runner(
         state=initial_state(config),
         wall=wall,
     )
+    if flight_log is not None:
+        runner.recorder = Recorder(flight_log.write, flight_log.context)
+        runner.log_files.append(flight_log)
+        limits = None if envelope is None else {
+            "v_min_mps": envelope.v_min_mps, "v_max_mps": envelope.v_max_mps}  # fmt: skip
+        runner.recorder.autopilot(clock(), str(kind), str(mav.endpoint), limits)
     runner.pending_offers = read_protocol_files(cfg.protocol_files, clock())
     log.info("%s: %s on %s, envelope %s", cfg.vehicle, kind, mav.endpoint, envelope)
     return runner
@@ -121,6 +142,13 @@ async def start(
     if cfg.setup_signing and cfg.mavlink_key is None:
         raise EndpointError("--setup-signing needs --mavlink-key FILE (the key to give)")
     key = load_mavlink_key(cfg.mavlink_key) if cfg.mavlink_key is not None else None
+    if cfg.flight_log is not None:
+        check_writable(Path(cfg.flight_log), "flight log")
+        check_rotation(_max_bytes(cfg), cfg.flight_log_keep)
+    tlog = None
+    if cfg.tlog is not None:
+        tlog = stack.enter_context(TlogWriter(Path(cfg.tlog), clock=clock, wall=wall))
+        log.info("%s: tlog %s", cfg.vehicle, cfg.tlog)
     mav = await stack.enter_async_context(
         MavlinkLink(
             endpoint,
@@ -131,6 +159,8 @@ async def start(
             wall=wall,
         )
     )
+    if tlog is not None:
+        mav.tap = tlog.tap
     if key is None:
         log.info("%s: no --mavlink-key: MAVLink frames are not signed", cfg.vehicle)
     elif cfg.setup_signing:
@@ -147,10 +177,47 @@ async def start(
         for name in names:
             mav.request_param(name)
         await asyncio.sleep(0.2)
+    flight_log = open_flight_log(cfg, stack, clock=clock, wall=wall)
     zio = None
     if cfg.zenoh and (cfg.autopilot or status.kind):
         zio = await _open_zenoh(cfg, stack, clock, wall)
-    return build_runner(cfg, mav, zio, clock=clock, wall=wall)
+    runner = build_runner(cfg, mav, zio, clock=clock, wall=wall, flight_log=flight_log)
+    if tlog is not None:
+        runner.log_files.append(tlog)
+    return runner
+
+
+def open_flight_log(
+    cfg: RunnerConfig,
+    stack: contextlib.ExitStack | contextlib.AsyncExitStack,
+    *,
+    clock: Callable[[], float] = unix_s,
+    wall: Callable[[], float] = monotonic_s,
+) -> FlightLogWriter | None:
+    """Open ``cfg.flight_log`` (the exact path; None: not asked for), closed by ``stack``.
+
+    Raises
+    ------
+    FlightLogUnavailable
+        The file cannot be created, or the rotation options are out of range (one line).
+    """
+    if cfg.flight_log is None:
+        return None
+    path = Path(cfg.flight_log)
+    writer = FlightLogWriter(
+        path,
+        flight_log_header(cfg, path.stem, unix_s()),
+        clock=clock,
+        max_bytes=_max_bytes(cfg),
+        keep=cfg.flight_log_keep,
+        wall=wall,
+    )
+    log.info("%s: flight log %s", cfg.vehicle, path)
+    return stack.enter_context(writer)
+
+
+def _max_bytes(cfg: RunnerConfig) -> int:
+    return int(cfg.flight_log_max_mb * 1024 * 1024)
 
 
 async def _open_zenoh(

@@ -57,6 +57,9 @@ class ExecutorConfig:
     prestream_s: float = 1.0  # PX4: stream setpoints this long before asking for OFFBOARD
     mode_retry_s: float = 2.0
     route: tuple[str, ...] = ()  # fixed route (--route); a Zenoh route replaces it
+    #: the ground's liveliness token gone this long: a ground outage (the executor flies on
+    #: the protocol it holds until its valid_until, then the protocol failsafe)
+    ground_silent_after_s: float = 1.0
     verify: Verifier = field(default=accept_unsigned, compare=False)
 
 
@@ -95,6 +98,8 @@ class ExecutorState:
     last_guidance: Guidance | None = None  # held while own telemetry is late
     held_steps: int = 0  # steps that held the last setpoints (telemetry late), in total
     telemetry_gap_s: float | None = None  # between the last two own positions received
+    #: the ground station is out (no liveliness since this time, executor clock), else None
+    ground_silent_since_s: float | None = None
 
 
 def initial_state(config: ExecutorConfig) -> ExecutorState:

@@ -112,6 +112,9 @@ class _Inbox:
     grants: dict[str, float] = field(default_factory=dict)  # link -> slot start, Unix s
     last_sample_s: float | None = None
     rejected: int = 0
+    ground_up: bool | None = None  # the ground's liveliness token; None: never seen
+    ground_seen_s: float | None = None  # when it was last known to be up
+    resync: bool = False  # the ground came back: ask for protocols and route again
 
 
 class ZenohIO:
@@ -167,6 +170,11 @@ class ZenohIO:
         self._entities.append(s.declare_subscriber(topics.states_selector(net), self._on_state))
         self._state_pub = s.declare_publisher(self._own_state_key)
         self._entities.append(self._state_pub)
+        self._entities.append(
+            s.liveliness().declare_subscriber(
+                topics.GROUND_ALIVE.key(net), self._on_ground, history=True
+            )
+        )
         s.get(topics.route_key(net, self.vehicle), self._on_reply_route, timeout=5.0)
         return self
 
@@ -198,6 +206,41 @@ class ZenohIO:
 
     def _seen(self) -> None:
         self._inbox.last_sample_s = self.clock()
+
+    def _on_ground(self, sample: Any) -> None:
+        """The ground's token appeared (PUT) or went (DELETE: the ground stopped or died)."""
+        up = sample.kind == zenoh.SampleKind.PUT
+        now = self.clock()
+        with self._inbox.lock:
+            was = self._inbox.ground_up
+            self._inbox.ground_up = up
+            self._inbox.ground_seen_s = now
+            if up and was is False:
+                self._inbox.resync = True
+        if up != was:
+            level = logging.INFO if was is None else logging.WARNING
+            log.log(level, "%s: ground %s", self.vehicle, "up" if up else "gone (token dropped)")
+
+    def ground_seen(self) -> tuple[tuple[str, float], ...]:
+        """``(("ground", t),)``: now while the ground is up, else when it was last up;
+        ``()`` if it was never seen (a ground of an older version, or none yet)."""
+        with self._inbox.lock:
+            up, seen = self._inbox.ground_up, self._inbox.ground_seen_s
+        if up is None or seen is None:
+            return ()
+        return (("ground", self.clock() if up else seen),)
+
+    def _resync(self) -> None:
+        """A late joiner again: ``get`` the watched links' protocols and the route."""
+        if self._session is None:
+            return
+        for link_id in sorted(self._watched):
+            key = topics.protocol_key(self.network, link_id)
+            self._session.get(key, self._on_reply_protocol, timeout=5.0)
+        self._session.get(
+            topics.route_key(self.network, self.vehicle), self._on_reply_route, timeout=5.0
+        )
+        log.warning("%s: ground back: protocols and route asked again", self.vehicle)
 
     def _on_protocol(self, sample: Any) -> None:
         key = str(sample.key_expr)
@@ -339,6 +382,9 @@ class ZenohIO:
             inbox.protocols, inbox.neighbours = [], []
             route, inbox.route = inbox.route, None
             seen = inbox.last_sample_s
+            resync, inbox.resync = inbox.resync, False
+        if resync:
+            self._resync()
         if self._session is not None and list(self._session.info.peers_zid()):
             seen = self.clock()  # connected to a peer: the source is alive even if quiet
         return ZenohInbox(protocols, neighbours, route, seen)

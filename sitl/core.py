@@ -151,7 +151,7 @@ class Sitl:
                 param_overrides=s.params,
             )
             if not s.on_ground:  # spawned flying: armed, in the mode an external controller uses
-                ap.booted = True
+                ap.mark_ready(0.0)
                 ap.armed = True
                 ap._set_mode(
                     s.flavour.mode(
@@ -160,7 +160,7 @@ class Sitl:
                     0.0,
                 )
                 if hasattr(ap, "user_mode"):
-                    ap.user_mode = ap.mode
+                    ap.user_mode = ap.after_disarm = ap.mode
             self.autopilots.append(ap)
         self.links = [VehicleLink(sysid=s.sysid, compid=1, geodesy=self.geo) for s in specs]
         self.telemetry = Telemetry(

@@ -26,6 +26,7 @@ from pymavlink.generator import mavcrc
 
 from protocols.wire.mavlink_ids import Cmd, Frame, Msg
 from protocols.wire.mavlink_signing import IFLAG_SIGNED
+from protocols.wire.tlog import tlog_record as tlog_record  # sitl.core writes tlogs with it
 from sitl.firmware import requests as rq
 from sitl.firmware.params import ParamValue
 from sitl.link_signing import LinkSigning, SetupSigning
@@ -35,7 +36,6 @@ log = logging.getLogger(__name__)
 _crc16 = mavcrc.mcrf4xx
 _HEADER = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")
-_TLOG_TIME = struct.Struct(">Q")
 
 MSG_CLASSES: dict[Msg, Any] = {
     Msg.HEARTBEAT: mavlink2.MAVLink_heartbeat_message,
@@ -55,6 +55,7 @@ MSG_CLASSES: dict[Msg, Any] = {
     Msg.MESSAGE_INTERVAL: mavlink2.MAVLink_message_interval_message,
     Msg.EXTENDED_SYS_STATE: mavlink2.MAVLink_extended_sys_state_message,
     Msg.ADSB_VEHICLE: mavlink2.MAVLink_adsb_vehicle_message,
+    Msg.EKF_STATUS_REPORT: mavlink2.MAVLink_ekf_status_report_message,
     Msg.STATUSTEXT: mavlink2.MAVLink_statustext_message,
     Msg.OBSTACLE_DISTANCE_3D: mavlink2.MAVLink_obstacle_distance_3d_message,
 }
@@ -126,11 +127,6 @@ def frame_bytes(
     )
     body = header[1:] + p
     return header[:1] + body + _CRC.pack(_crc16(body + packer.crc_extra, 0xFFFF))
-
-
-def tlog_record(time_unix_s: float, frame: bytes) -> bytes:
-    """One tlog record: big-endian uint64 microseconds since the epoch, then the frame."""
-    return _TLOG_TIME.pack(max(0, int(time_unix_s * 1e6))) + frame
 
 
 @dataclass(frozen=True)

@@ -23,7 +23,10 @@ from sitl.sensors import AdsbReports, Detections, enu_to_body_frd
 from sitl.swarm import Swarm
 
 # SYS_STATUS sensors: gyro, accel, mag, baro, GPS, rate/attitude/yaw/z/xy control, motors,
-# AHRS, battery; PREARM_CHECK is set while arming is possible
+# AHRS, battery, all present and enabled from boot. Healthy as the boot sequence says
+# (sitl.firmware.boot.BootSequence): the IMU and the rest at the end of boot, GPS
+# later, PREARM_CHECK once arming is possible (MAVSDK's health and is_armable read exactly
+# these bits: telemetry_impl.cpp process_sys_status)
 _SENSORS = (
     mav.MAV_SYS_STATUS_SENSOR_3D_GYRO
     | mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL
@@ -39,9 +42,14 @@ _SENSORS = (
     | mav.MAV_SYS_STATUS_AHRS
     | mav.MAV_SYS_STATUS_SENSOR_BATTERY
 )
+_GPS = mav.MAV_SYS_STATUS_SENSOR_GPS
 _PREARM = mav.MAV_SYS_STATUS_PREARM_CHECK
 _AIRSPEED = mav.MAV_SYS_STATUS_SENSOR_DIFFERENTIAL_PRESSURE
 _INT16 = (-32768, 32767)
+_EKF_ATT = mav.EKF_ATTITUDE
+_EKF_NAV = (mav.EKF_VELOCITY_HORIZ | mav.EKF_VELOCITY_VERT | mav.EKF_POS_HORIZ_REL
+            | mav.EKF_POS_HORIZ_ABS | mav.EKF_POS_VERT_ABS)  # fmt: skip
+_EKF_PRED = mav.EKF_PRED_POS_HORIZ_REL | mav.EKF_PRED_POS_HORIZ_ABS
 ADSB_FLAGS = (
     mav.ADSB_FLAGS_VALID_COORDS
     | mav.ADSB_FLAGS_VALID_ALTITUDE
@@ -126,6 +134,8 @@ class Telemetry:
     def frames(self, msg: Msg, idx: Sequence[int], now_s: float) -> list[tuple[int, bytes]]:
         """Frames of ``msg`` for vehicles ``idx`` (a message kind it cannot build: none)."""
         build = getattr(self, f"_{msg.name.lower()}", None)
+        if msg == Msg.HOME_POSITION:  # nothing to send before home is known (both firmwares)
+            idx = [i for i in idx if self.aps[i].boot_seq.home_known(now_s)]
         if build is None or not idx:
             return []
         rows = build(np.asarray(idx, dtype=np.int64), now_s)
@@ -145,7 +155,7 @@ class Telemetry:
                     int(ap.flavour.autopilot),
                     ap.base_mode,
                     ap.custom_mode,
-                    int(ap.system_status),
+                    int(ap.system_status(now_s)),
                     3,
                 )
             )
@@ -216,9 +226,14 @@ class Telemetry:
         course = np.where(speed > 0.2, np.arctan2(v[:, 1], v[:, 0]), self.swarm.theta_enu_rad[idx])
         cog = _cd(compass_deg(course))
         t_us = int((self.start_unix_s + now_s) * 1e6)
+        # ArduPilot: no fix until its GPS is detected; PX4's SIH GPS has a 3-D fix from the
+        # first message although SYS_STATUS shows it unhealthy (measured, record_boot.py)
+        fix = [3 if ap.boot_seq.gps_ok(now_s) or not ap.flavour.is_ardupilot else 0
+               for ap in (self.aps[i] for i in idx.tolist())]  # fmt: skip
         return [
-            (t_us, 3, la, lo, al, 121, 200, g, c, 10, 0, 300, 500, 100, 0, 0)
-            for la, lo, al, g, c in zip(
+            (t_us, f, la, lo, al, 121, 200, g, c, 10, 0, 300, 500, 100, 0, 0)
+            for f, la, lo, al, g, c in zip(
+                fix,
                 _i32(lat[idx], 1e7),
                 _i32(lon[idx], 1e7),
                 _i32(alt[idx], 1000.0),
@@ -262,7 +277,12 @@ class Telemetry:
         for i in idx.tolist():
             ap = self.aps[i]
             sensors = _SENSORS | (_AIRSPEED if ap.flavour.fixed_wing else 0)
-            health = sensors | (_PREARM if ap.booted and not ap.armed else 0)
+            boot = ap.boot_seq
+            health = 0
+            if boot.sensors_ok(now_s):
+                health = sensors & ~_GPS
+                health |= _GPS if boot.gps_ok(now_s) else 0
+            health |= _PREARM if boot.prearm_ok(now_s) else 0
             mv, ca, pct = self._battery(ap)
             rows.append(
                 (
@@ -303,6 +323,19 @@ class Telemetry:
 
     def _extended_sys_state(self, idx: Any, now_s: float) -> list[tuple[Any, ...]]:
         return [(0, int(self.aps[i].landed_state)) for i in idx.tolist()]
+
+    def _ekf_status_report(self, idx: Any, now_s: float) -> list[tuple[Any, ...]]:
+        """ArduPilot's EKF as the boot sequence goes: attitude once booted, velocity and
+        position once GPS is healthy, the predicted absolute position once ready to arm."""
+        rows = []
+        for i in idx.tolist():
+            ap = self.aps[i]
+            boot = ap.boot_seq
+            flags = _EKF_ATT if boot.sensors_ok(now_s) else 0
+            flags |= _EKF_NAV if boot.gps_ok(now_s) else 0
+            flags |= _EKF_PRED if boot.prearm_ok(now_s) else 0
+            rows.append((flags, 0.02, 0.02, 0.02, 0.02, 0.0, 0.0))
+        return rows
 
     def _home_position(self, idx: Any, now_s: float) -> list[tuple[Any, ...]]:
         rows = []

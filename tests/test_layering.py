@@ -22,10 +22,10 @@ ROOT = Path(__file__).resolve().parents[1]
 PROJECT = {"protocols", "sitl", "onboard", "ground", "skylane"}
 THIRD_PARTY_ALLOWED: dict[str, set[str]] = {
     # pure math: numpy/scipy, structural validation, geodesy and signatures, nothing with I/O
-    "protocols": {"numpy", "scipy", "pydantic", "pymap3d", "cryptography"},
+    "protocols": {"numpy", "scipy", "pydantic", "pymap3d", "cryptography", "numba"},
     "sitl": {"numpy", "scipy", "pymavlink", "pymap3d", "click"},
     "onboard": {"numpy", "scipy", "pymavlink", "zenoh", "pymap3d", "click"},
-    "ground": {"numpy", "scipy", "zenoh", "rich", "click"},
+    "ground": {"numpy", "scipy", "zenoh", "rich", "click", "aiohttp"},  # aiohttp: ground.web
     "skylane": None,  # type: ignore[dict-item]  # anything
 }
 PROJECT_ALLOWED = {
@@ -83,7 +83,7 @@ def violations(package: str, root: Path = ROOT) -> list[str]:
             ):
                 bad.append(f"{where}: {package} must not import {top}")
             if (
-                top in {"zenoh", "pymavlink", "socket"}
+                top in {"zenoh", "pymavlink", "socket", "aiohttp"}
                 and package != "skylane"
                 and not path.name.endswith("_io.py")
             ):

@@ -6,7 +6,9 @@ from an ephemeral port, ``serial:///dev/ttyAMA0:921600`` opens a tty through ter
 pyserial needed). Companion-computer manners: HEARTBEAT every second as
 MAV_TYPE_ONBOARD_CONTROLLER from MAV_COMP_ID_ONBOARD_COMPUTER (191), commands addressed to the
 autopilot's sysid/compid learnt from its HEARTBEAT, streams asked for with
-SET_MESSAGE_INTERVAL. Garbage on the wire is counted and dropped, never raised; decoding is
+SET_MESSAGE_INTERVAL, only the COMMAND_ACKs addressed to us taken as ours (a router also
+brings the autopilot's replies to a ground station: docs/companion-topology.md). Garbage on
+the wire is counted and dropped, never raised; decoding is
 :mod:`onboard.autopilot.telemetry`'s. Every time read goes through the injected clocks.
 """
 
@@ -92,6 +94,7 @@ class MavlinkLink:
             on_position=self.position_event.set,
             autopilot_clock=autopilot_clock,
             wall=wall,
+            own_ids=lambda: (self.mav.srcSystem, COMP_ID_ONBOARD),
         )
         self.mav = mavlink.MAVLink(self, srcSystem=source_system or 1, srcComponent=COMP_ID_ONBOARD)
         self.mav.robust_parsing = True
@@ -100,6 +103,8 @@ class MavlinkLink:
         self._transport: asyncio.DatagramTransport | None = None
         self._fd: int | None = None
         self.sent = 0
+        # every frame sent and received, as on the wire (skylane onboard --tlog)
+        self.tap: Callable[[bytes], None] | None = None
         # MAVLink 2 signing (--mavlink-key): pymavlink signs what we send; our guard
         # (protocols.wire.mavlink_signing) judges what arrives, so pymavlink lets everything through
         self.guard: MavlinkSigner | None = None
@@ -119,6 +124,8 @@ class MavlinkLink:
 
     # pymavlink writes packed frames here (MAVLink(file=self)); seq numbers handled by it
     def write(self, buf: bytes) -> None:
+        if self.tap is not None:
+            self.tap(bytes(buf))
         if self._sink is not None:
             self._sink(bytes(buf))
         elif self._transport is not None:
@@ -150,6 +157,8 @@ class MavlinkLink:
             log.debug("unparseable bytes: %s", exc)
             return
         for msg in msgs:
+            if self.tap is not None and msg.get_type() != "BAD_DATA":
+                self.tap(bytes(msg.get_msgbuf()))
             if self.guard is not None and not self._signed_ok(msg):
                 continue
             self.decoder.handle(msg)

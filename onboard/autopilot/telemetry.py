@@ -6,6 +6,11 @@ is tested without I/O. What it keeps is the latest own telemetry and autopilot s
 parameters read, and the neighbour sightings (ADS-B, OBSTACLE_DISTANCE_3D) and command ACKs
 that arrived since the runner last drained them. A message with an impossible value is
 counted in ``bad_frames`` and dropped, never raised.
+
+Behind a MAVLink router (MAVProxy, mavlink-router: docs/companion-topology.md) the link also
+carries the autopilot's replies to a ground station: a COMMAND_ACK addressed to another
+system or component (ArduPilot and PX4 fill ``target_system``/``target_component`` with the
+command's sender) is counted in ``foreign_acks`` and is not the executor's.
 """
 
 from __future__ import annotations
@@ -64,6 +69,7 @@ class TelemetryStore:
     position_count: int = 0
     stale_positions: int = 0  # GLOBAL_POSITION_INT older than the one held (dropped)
     bad_frames: int = 0
+    foreign_acks: int = 0  # COMMAND_ACKs addressed to another client (a GCS), not ours
 
     def drain(self) -> tuple[list[NeighbourObservation], list[CommandAck]]:
         neighbours, acks = self.neighbours, self.acks
@@ -88,8 +94,12 @@ class TelemetryDecoder:
         on_position: Callable[[], None] | None = None,
         autopilot_clock: AutopilotClock | None = None,
         wall: Callable[[], float] = monotonic_s,
+        own_ids: Callable[[], tuple[int, int]] | None = None,
     ) -> None:
         self.store = store
+        # our (sysid, compid) as the autopilot sees them: COMMAND_ACKs addressed elsewhere
+        # are another client's (None: every ACK from the autopilot is taken as ours)
+        self.own_ids = own_ids
         self.clock = clock
         # --clock autopilot: messages that carry time_boot_ms drive it, and own telemetry is
         # stamped with the autopilot's time of the sample (onboard/clock.py)
@@ -173,6 +183,9 @@ class TelemetryDecoder:
                 raise ImpossibleValue(f"ATTITUDE {attitude}")
             s.attitude_rad = attitude
         elif name == "COMMAND_ACK":
+            if not self._addressed_to_us(msg):
+                s.foreign_acks += 1
+                return
             s.acks.append(CommandAck(now, int(msg.command), int(msg.result)))
         elif name == "PARAM_VALUE":
             pid = msg.param_id
@@ -182,6 +195,19 @@ class TelemetryDecoder:
             self._adsb(msg, now)
         elif name == "OBSTACLE_DISTANCE_3D":
             self._obstacle(msg, now)
+
+    def _addressed_to_us(self, msg: Any) -> bool:
+        """Whether a COMMAND_ACK answers us: target_system 0 (a MAVLink 1 ACK, or firmware
+        that does not fill it: it cannot be told apart, so it is taken) or our sysid, and
+        target_component 0 or ours."""
+        if self.own_ids is None:
+            return True
+        system = int(getattr(msg, "target_system", 0) or 0)
+        if system == 0:
+            return True
+        own_system, own_component = self.own_ids()
+        component = int(getattr(msg, "target_component", 0) or 0)
+        return system == own_system and component in (0, own_component)
 
     def _adsb(self, msg: Any, now: float) -> None:
         valid = AdsbFlags.VALID_COORDS | AdsbFlags.VALID_ALTITUDE

@@ -60,6 +60,9 @@ ALIVE = Topic("alive/{}")
 SWAP = Topic("ground/swap/{}")
 #: ``skylane/<net>/ground/route/<vehicle>``: the operator's route assignment (a query)
 ROUTE_COMMAND = Topic("ground/route/{}")
+#: ``skylane/<net>/ground/alive``: the ground's liveliness token (executors see it go and
+#: come back: a ground outage, then a late-joiner resynchronisation)
+GROUND_ALIVE = Topic("ground/alive")
 
 protocol_key, protocols_selector = PROTOCOL.key, PROTOCOL.selector
 route_key, routes_selector = ROUTE.key, ROUTE.selector

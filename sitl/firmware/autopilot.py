@@ -29,10 +29,10 @@ from protocols.wire.mavlink_ids import (
     SystemState,
 )
 from sitl import models
+from sitl.firmware.boot import BootSequence
 from sitl.firmware.flavours import (
     ARDUPILOT_STREAM_GROUPS,
     DATA_STREAM_GROUPS,
-    REQUESTABLE,
     STREAMABLE,
     Flavour,
     Mode,
@@ -120,6 +120,7 @@ class Autopilot:
         self.params.on_change(self._param_changed)
         self.boot_s = now_s
         self.booted = False
+        self.boot_seq = BootSequence.of(flavour, now_s + flavour.boot_s, self.config.prearm_delay_s)
         self.armed = False
         self.armed_at_s = 0.0
         self.mode: Mode = flavour.mode(flavour.boot_mode)
@@ -141,6 +142,11 @@ class Autopilot:
     def _init_family(self) -> None:
         """The family's own state, set up at the end of ``__init__`` (subclasses override)."""
 
+    def mark_ready(self, now_s: float) -> None:
+        """Booted and ready at once (a vehicle spawned flying)."""
+        self.booted = True
+        self.boot_seq = BootSequence.of(self.flavour, now_s, 0.0)
+
     # ------------------------------------------------------------------ state for telemetry
     @property
     def custom_mode(self) -> int:
@@ -153,9 +159,10 @@ class Autopilot:
             flags |= ModeFlag.SAFETY_ARMED
         return int(flags)
 
-    @property
-    def system_status(self) -> SystemState:
-        if not self.booted:
+    def system_status(self, now_s: float) -> SystemState:
+        if not self.booted or (
+            self.flavour.standby_when_ready and not self.boot_seq.prearm_ok(now_s)
+        ):
             return self.flavour.boot_state
         if self.failsafe:
             return SystemState.CRITICAL
@@ -218,14 +225,17 @@ class Autopilot:
 
     def tick(self, now_s: float) -> list[Reply]:
         """Advance timers and guidance to ``now_s``; returns status texts to send."""
-        dt = now_s - self._last_tick_s
-        self._last_tick_s = now_s
+        prev_s, self._last_tick_s = self._last_tick_s, now_s
+        dt = now_s - prev_s
         if self.armed and dt > 0.0:
             # a rough consumption model: 10 A while armed (BATTERY_STATUS only)
             self.battery_used_mah += 10.0 * dt / 3.6
         if not self.booted and now_s - self.boot_s >= self.flavour.boot_s:
             self.booted = True
             self._set_mode(self.flavour.mode(self.flavour.initial_mode), now_s)
+        home = self.boot_seq.home_known
+        if self.flavour.is_ardupilot and home(now_s) and not home(prev_s):
+            self._pending.append(SendMessage(Msg.HOME_POSITION))  # sent to every link (measured)
         if now_s >= self._next_nav_s:
             self._next_nav_s = now_s + self.config.nav_period_s
             self._track_ground(now_s)
@@ -252,7 +262,7 @@ class Autopilot:
             return self._do_set_mode(req.params, now_s)
         if c == Cmd.REQUEST_MESSAGE:
             msg_id = int(req.params[0]) if math.isfinite(req.params[0]) else -1
-            if msg_id not in REQUESTABLE:
+            if not self.flavour.sends(msg_id):
                 return Result.FAILED
             out.append(SendMessage(Msg(msg_id)))
             return Result.ACCEPTED
@@ -266,7 +276,8 @@ class Autopilot:
             return self._set_message_interval(req.params[0], req.params[1])
         if c == Cmd.GET_MESSAGE_INTERVAL:
             msg_id = as_int(req.params[0])
-            interval = self.streams.interval(Msg(msg_id)) if msg_id in STREAMABLE else math.inf
+            sent = self.flavour.sends(msg_id)
+            interval = self.streams.interval(Msg(msg_id)) if sent else math.inf
             out.append(
                 MessageInterval(msg_id, -1 if math.isinf(interval) else round(interval * 1e6))
             )
@@ -292,7 +303,7 @@ class Autopilot:
 
     def _set_message_interval(self, msg_id_f: float, interval_us: float) -> Result:
         msg_id = int(msg_id_f) if math.isfinite(msg_id_f) else -1
-        if msg_id not in STREAMABLE or not math.isfinite(interval_us):
+        if not self.flavour.sends(msg_id) or not math.isfinite(interval_us):
             return self.flavour.unknown_interval
         msg = Msg(msg_id)
         if interval_us < 0:
@@ -340,15 +351,8 @@ class Autopilot:
         return Result.ACCEPTED
 
     def _arm_refusal(self, now_s: float) -> str:
-        if (
-            not self.booted
-            or now_s - self.boot_s < self.flavour.boot_s + self.config.prearm_delay_s
-        ):
-            return (
-                "Arm: Gyros inconsistent"
-                if self.flavour.is_ardupilot
-                else "Arming denied: system not ready"
-            )
+        if refusal := self.boot_seq.refusal(self.flavour.is_ardupilot, self.booted, now_s):
+            return refusal
         if not self.mode.armable:
             return "Arm: Mode not armable"
         return self._mode_blocker(self.mode, now_s)
@@ -375,8 +379,11 @@ class Autopilot:
 
     def request_mode(self, mode: Mode | None, now_s: float) -> Result:
         """A mode change asked for by a client (ArduPilot rules; PX4 overrides)."""
-        if mode is None or mode.nav == Nav.INIT or not self.booted:
+        if mode is None or mode.nav == Nav.INIT:
             return Result.FAILED
+        if not self.booted:  # taken, and replaced by the initial mode at the end of boot
+            self._set_mode(mode, now_s)
+            return Result.ACCEPTED
         blocker = self._mode_blocker(mode, now_s)
         if blocker:
             self.say(blocker, Severity.WARNING)

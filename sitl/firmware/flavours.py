@@ -49,6 +49,7 @@ STREAMABLE = (
     Msg.AUTOPILOT_VERSION,
     Msg.HOME_POSITION,
     Msg.EXTENDED_SYS_STATE,
+    Msg.EKF_STATUS_REPORT,  # ArduPilot only (Flavour.lacks)
 )
 # what REQUEST_MESSAGE may ask for
 REQUESTABLE = STREAMABLE
@@ -161,7 +162,7 @@ ARDUPILOT_STREAM_GROUPS: dict[str, tuple[Msg, ...]] = {
     "POSITION": (Msg.GLOBAL_POSITION_INT, Msg.LOCAL_POSITION_NED),
     "EXTRA1": (Msg.ATTITUDE,),
     "EXTRA2": (Msg.VFR_HUD,),
-    "EXTRA3": (Msg.BATTERY_STATUS, Msg.SYSTEM_TIME),
+    "EXTRA3": (Msg.BATTERY_STATUS, Msg.SYSTEM_TIME, Msg.EKF_STATUS_REPORT),
 }
 # REQUEST_DATA_STREAM's MAV_DATA_STREAM ids -> ArduPilot groups (GCS_Common.cpp)
 DATA_STREAM_GROUPS: dict[int, tuple[str, ...]] = {
@@ -218,6 +219,17 @@ class Flavour:
     unknown_interval: Result  # SET_MESSAGE_INTERVAL for a message it cannot send
     ack_set_mode_msg_as: int  # COMMAND_ACK.command answering a SET_MODE message
     stream_rates: dict[Msg, float] = field(default_factory=dict)  # PX4 fixed rates
+    # the boot sequence a client sees (docs/sitl.md "Boot and health"), as fractions of the
+    # pre-arm delay after boot_s: GPS healthy (SYS_STATUS GPS bit, GPS_RAW_INT 3-D fix) and
+    # home known (HOME_POSITION sent); arming, the PREARM_CHECK bit (and for PX4 STANDBY)
+    # at the end of the delay. Measured (record_boot.py): ArduCopter gyro 2.6 s, GPS 9.8,
+    # home 19.8, armable 41.6; ArduPlane gyro 1.8, GPS 9.3, home 10.1; PX4 SIH home first,
+    # then gyro, then GPS + armable together, STANDBY 0.2-0.8 s later.
+    # messages of STREAMABLE this firmware does not have (SET_MESSAGE_INTERVAL refuses them)
+    lacks: frozenset[Msg] = frozenset()
+    gps_fraction: float = 0.3
+    home_fraction: float = 0.5
+    standby_when_ready: bool = False
 
     def mode(self, name: str) -> Mode:
         for m in self.modes:
@@ -230,6 +242,10 @@ class Flavour:
             if m.number == number:
                 return m
         return None
+
+    def sends(self, msg_id: int) -> bool:
+        """Whether this firmware streams (and REQUEST_MESSAGE can ask for) ``msg_id``."""
+        return msg_id in REQUESTABLE and msg_id not in self.lacks
 
     @property
     def is_ardupilot(self) -> bool:
@@ -305,6 +321,10 @@ PX4_FIXEDWING = Flavour(
     unknown_interval=Result.FAILED,
     ack_set_mode_msg_as=int(Cmd.DO_SET_MODE),
     stream_rates=dict(PX4_ONBOARD_RATES),
+    lacks=frozenset({Msg.EKF_STATUS_REPORT}),
+    gps_fraction=1.0,
+    home_fraction=0.0,
+    standby_when_ready=True,
 )
 # the PX4 multicopter answers as the fixed-wing does (same build)
 PX4_MULTICOPTER = replace(

@@ -50,6 +50,10 @@ class PX4(FixedWingMixin):
         self.sp_s = -math.inf
         self.speed_override_mps: float | None = None
         self.user_mode: Mode = self.mode  # the mode a client chose (a failsafe may override)
+        # UserModeIntention::_nav_state_after_disarming: LAND and RTL chosen in flight are
+        # left for the mode chosen before them once disarmed (measured: LAND -> HOLD after
+        # HOLD -> LAND, LAND -> OFFBOARD after OFFBOARD -> LAND; tests/conformance)
+        self.after_disarm: Mode = self.mode
         self.response = PX4_SIH  # fitted to the real SITL (sitl/firmware/px4_response.py)
         self._fw_speed_mps: float | None = None  # TECS's filtered speed target
         self._vel_integ = (0.0, 0.0)  # MC velocity loop integrator (ENU, m/s^2)
@@ -115,9 +119,14 @@ class PX4(FixedWingMixin):
             self.say(blocker, Severity.CRITICAL)
             return Result.ACCEPTED
         self.failsafe = ""
-        self.user_mode = mode
+        self._intend(mode)
         self._set_mode(mode, now_s)
         return Result.ACCEPTED
+
+    def _intend(self, mode: Mode) -> None:
+        if not (self.armed and mode.nav in (Nav.LAND, Nav.RTL)):
+            self.after_disarm = mode
+        self.user_mode = mode
 
     def _enter(self, mode: Mode, now_s: float) -> None:
         nav = mode.nav
@@ -366,9 +375,13 @@ class PX4(FixedWingMixin):
 
     def disarm(self, now_s: float, force: bool = False, reason: str = "") -> Result:
         result = super().disarm(now_s, force, reason)
-        if not self.armed and self.failsafe:
-            self.failsafe = ""  # disarmed, the heartbeat shows the chosen mode again (measured)
-            self._set_mode(self.user_mode, now_s)
+        if not self.armed and result == Result.ACCEPTED:
+            # disarmed, the heartbeat shows the chosen mode again (measured), LAND and RTL
+            # giving way to the mode before them (UserModeIntention::onDisarm)
+            self.failsafe = ""
+            self.user_mode = self.after_disarm
+            if self.mode != self.user_mode:
+                self._set_mode(self.user_mode, now_s)
         return result
 
     def _update(self, now_s: float) -> None:
@@ -391,7 +404,7 @@ class PX4(FixedWingMixin):
             and self.armed
             and int(self.swarm.phase[self.i]) == models.FLYING
         ):
-            self.user_mode = self.flavour.mode("AUTO_LOITER")
+            self._intend(self.flavour.mode("AUTO_LOITER"))
             self._set_mode(self.user_mode, now_s)
         if not self.armed:
             return

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +35,15 @@ from skylane.commands.options import CommandError, FaultFlags, fault_options
               help="Also fly a never-admitted rogue across the link from this time.")  # fmt: skip
 @click.option("--swap-at-s", type=float, default=None,
               help="Swap the protocol to v_hat = [15, 0, 0] at this simulated time.")  # fmt: skip
+@click.option("--web", "web", metavar="[HOST:]PORT", default=None,
+              help="Serve the ground's live picture on PORT (127.0.0.1 unless HOST is "
+              "given; 0: a free port, printed), as `skylane ground --web` does; the token, "
+              "if any, from $SKYLANE_WEB_TOKEN. The run folder keeps the picture for "
+              "`skylane replay OUT`.")  # fmt: skip
+@click.option("--chaos", "chaos", multiple=True, metavar="PART@T[+DOWN]",
+              help="kill -9 PART (ground, host<i>) at simulated T s and start it again DOWN "
+              "s later (default 5; repeatable): the report says what happened when "
+              "(docs/reliability.md).")  # fmt: skip
 @fault_options()
 def demo(
     minutes: float,
@@ -48,6 +58,8 @@ def demo(
     rogue_at_s: float | None,
     swap_at_s: float | None,
     faults: FaultFlags,
+    web: str | None = None,
+    chaos: tuple[str, ...] = (),
 ) -> None:
     """Fly the paper's experiment: groups of M fixed-wings admitted every T seconds into the
     link, through a ground station, a SITL and one executor per vehicle over Zenoh and
@@ -82,6 +94,8 @@ def demo(
         rogue_at_s=rogue_at_s,
         swap_at_s=swap_at_s,
         faults=fault_config,
+        web=None if web is None else _web_address(web),
+        chaos=_chaos_steps(chaos, fast),
     )
     try:
         report = _run_with_progress(opts, run)
@@ -106,6 +120,29 @@ def demo(
     click.echo(f"report: {out / 'report.md'}")
     if not ok:
         raise CommandError(f"{len(report['violations'])} C1-C3 violations (see {out}/report.md)")
+
+
+def _chaos_steps(texts: tuple[str, ...], fast: bool) -> tuple[Any, ...]:
+    """``--chaos`` steps, each checked here (one clear line)."""
+    from skylane.demo.chaos import parse_step
+
+    if texts and fast:
+        raise CommandError("--chaos kills processes; --fast runs in one")
+    try:
+        return tuple(parse_step(t) for t in texts)
+    except ValueError as exc:
+        raise CommandError(f"--chaos {exc}") from None
+
+
+def _web_address(text: str) -> str:
+    """``--web`` checked here (one clear line), passed on as HOST:PORT."""
+    from ground.web.address import parse_web_address
+
+    a = parse_web_address(text)
+    if not a.loopback and not os.environ.get("SKYLANE_WEB_TOKEN"):
+        click.echo(f"skylane demo: warning: the web map on {a.host} is reachable from other "
+                   "machines and has no token ($SKYLANE_WEB_TOKEN)", err=True)  # fmt: skip
+    return f"[{a.host}]:{a.port}" if ":" in a.host else f"{a.host}:{a.port}"
 
 
 def fault_line(f: dict[str, Any]) -> str:

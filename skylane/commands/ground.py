@@ -23,15 +23,18 @@ from protocols import Problem, ProtocolRejected, load_link
 from protocols.wire.keys import load_private_key
 from protocols.wire.signing import Signer
 from protocols.wire.zenoh_config import ZenohSettings, build_config, config_endpoints
+from skylane.commands.journal import open_journal
 from skylane.commands.options import (
     DEFAULT_ZENOH_ENDPOINT,
     CommandError,
     F,
+    config_option,
     path_option,
     shown,
     zenoh_option,
     zenoh_settings,
 )
+from skylane.commands.web import serve_station, web_options
 
 log = logging.getLogger("skylane.ground")
 RELOAD_POLL_S = 1.0
@@ -61,6 +64,7 @@ def _shown_endpoints(settings: ZenohSettings) -> tuple[tuple[str, ...], tuple[st
     invoke_without_command=True,
     context_settings={"help_option_names": ["-h", "--help"]},
 )
+@config_option
 @path_option(
     "--network",
     "network_path",
@@ -102,7 +106,19 @@ def _shown_endpoints(settings: ZenohSettings) -> tuple[tuple[str, ...], tuple[st
     "its mode and endpoints apply unless --zenoh-listen / --zenoh-connect replace them "
     f"(no default {DEFAULT_ZENOH_ENDPOINT} with a file)."
 )
+@path_option(
+    "--journal",
+    "journal_path",
+    dir_okay=False,
+    metavar="FILE",
+    help="The ground's journal (SQLite): every protocol version, route, admission, alert and "
+    "operator action is recorded there before it is acted on, and a ground started on it "
+    "resumes (docs/reliability.md). Default: $SKYLANE_STATE_DIR (else "
+    "~/.local/state/skylane)/<net>-<hash of the network file's path>.journal, printed at start.",
+)
+@click.option("--no-journal", is_flag=True, help="Keep nothing: a restart starts afresh.")
 @click.option("--no-view", is_flag=True, help="No live terminal view; log lines only.")
+@web_options("the ground's live picture (links, aircraft, alerts)")
 @shown(
     "--lambda-trials",
     default=16,
@@ -120,9 +136,12 @@ def ground(
     routes_path: Path | None,
     key_path: Path | None,
     zenoh_config: str | None,
+    journal_path: Path | None,
+    no_journal: bool,
     no_view: bool,
     lambda_trials: int,
     tick_s: float,
+    **web: Any,
 ) -> None:
     """Run the ground station: broadcast the network's protocols and routes, admit vehicles
     into links (M per T, Prop. 3), and monitor every vehicle's state, publishing alerts.
@@ -140,7 +159,8 @@ def ground(
         zenoh_connect, zenoh_listen, zenoh_config, default_listen=(DEFAULT_ZENOH_ENDPOINT,)
     )
     listen, connect = _shown_endpoints(settings)
-    with open_session(settings) as session:
+    journal = open_journal(journal_path, no_journal, network_path, network.name)
+    with journal, open_session(settings) as session:
         _run(
             network_path,
             network,
@@ -152,6 +172,8 @@ def ground(
             lambda_trials=lambda_trials,
             tick_s=tick_s,
             signer=signer,
+            journal=None if isinstance(journal, contextlib.nullcontext) else journal,
+            web=web,
         )
 
 
@@ -167,7 +189,11 @@ def _run(
     lambda_trials: int,
     tick_s: float,
     signer: Signer | None = None,
+    journal: Any = None,
+    web: dict[str, Any] | None = None,
 ) -> None:
+    import os
+
     stop = threading.Event()
     reload_now = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -181,13 +207,27 @@ def _run(
         routes=routes,
         lambda_for=partial(estimate_lambda_s, trials=lambda_trials),
         signer=signer,
+        journal=journal,
+        start_doc={"pid": os.getpid(), "journal": str(getattr(journal, "path", ""))},
     )
+    if journal is None:
+        click.echo("skylane ground: no journal (--no-journal): a restart starts afresh", err=True)
+    else:
+        click.echo(f"skylane ground: journal {journal.path}", err=True)
+    if station.recovered.last_seq:
+        r = station.recovered
+        click.echo(
+            f"skylane ground: resumed from the journal ({r.last_seq} events, "
+            f"{len(r.grants)} grant(s), {len(r.routes)} route(s), {len(r.open_alerts)} open "
+            f"alert(s){'' if r.clean_stop else '; the last run did not stop cleanly'})",
+            err=True,
+        )
     if signer is not None:
         click.echo(f"skylane ground: signing protocols with key {signer.key_id}", err=True)
     endpoints = " ".join([f"listen {e}" for e in listen] + [f"connect {e}" for e in connect])
     mtime = _mtime(network_path)
     last_poll = time.monotonic()
-    with GroundNode(station, session) as node:
+    with GroundNode(station, session) as node, serve_station(station, **(web or {})):
         click.echo(
             f"skylane ground: serving {network.name} ({', '.join(network.links)}) on {endpoints}",
             err=True,
@@ -208,6 +248,11 @@ def _run(
         with live:
             while not stop.wait(tick_s):
                 node.step()
+                if station.journal_failure is not None:
+                    station.close()
+                    raise CommandError(
+                        f"ground stopped: the journal cannot be written ({station.journal_failure})"
+                    )
                 if reload_now.is_set() or time.monotonic() - last_poll >= RELOAD_POLL_S:
                     last_poll = time.monotonic()
                     now_mtime = _mtime(network_path)
@@ -221,6 +266,7 @@ def _run(
                             station.snapshot(), network.name, endpoints, station.upcoming_entries()
                         )
                     )
+    station.close("stopped by a signal")
     click.echo("skylane ground: stopped", err=True)
 
 

@@ -9,17 +9,16 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import os
 import signal
 import time
-import tomllib
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import click
 
 from onboard.types import AutopilotKind, ModeRequest
-from skylane.commands.options import CommandError, zenoh_option
+from skylane.commands.options import CommandError, read_config, zenoh_option
 
 ACTIONS = [m.value for m in ModeRequest if m is not ModeRequest.ENGAGE]
 KINDS = [k.value for k in AutopilotKind]
@@ -49,7 +48,16 @@ _KEYS: dict[str, tuple[str, str]] = {
     "heartbeat-timeout": ("connect_timeout_s", "float"),  # older name of connect-timeout-s
     "lead": ("lead_s", "float"),
     "bank-max-deg": ("bank_max_deg", "float"),
+    "flight-log": ("flight_log", "str"),
+    "no-flight-log": ("no_flight_log", "bool"),
+    "flight-log-max-mb": ("flight_log_max_mb", "float"),
+    "flight-log-keep": ("flight_log_keep", "int"),
+    "tlog": ("tlog", "str"),
 }
+#: where the flight log goes without --flight-log: a directory (one file per run), or the
+#: directory in this environment variable (the test suite keeps its logs out of the tree)
+DEFAULT_FLIGHT_LOG_DIR = "flightlogs/"
+FLIGHT_LOG_DIR_ENV = "SKYLANE_FLIGHT_LOG_DIR"
 # keys that set how the executor is clocked rather than a RunnerConfig field
 _CLOCK_KEYS = {"speedup", "clock"}
 
@@ -61,17 +69,7 @@ def _toml_speedup(value: Any, where: str) -> float:
 
 
 def _from_toml(path: str) -> dict[str, Any]:
-    try:
-        with Path(path).open("rb") as f:
-            doc = tomllib.load(f)
-    except OSError as exc:
-        raise CommandError(f"cannot read config {path}: {exc.strerror or exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise CommandError(f"config {path} is not valid TOML: {exc}") from None
-    unknown = sorted(set(doc) - set(_KEYS) - _CLOCK_KEYS - {"config"})
-    if unknown:
-        raise CommandError(f"config {path}: unknown keys {unknown} (keys are the long flags)")
-    return doc
+    return read_config(path, {*_KEYS, *_CLOCK_KEYS})  # the loader ground --config uses too
 
 
 def _convert(key: str, value: Any, where: str) -> Any:
@@ -103,6 +101,10 @@ def _convert(key: str, value: Any, where: str) -> Any:
             if not number > 0:
                 raise ValueError("must be positive")
             return number
+        if kind == "int":
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"must be a whole number >= 1, got {value!r}")
+            return value
         if kind == "bool":
             if not isinstance(value, bool):
                 raise ValueError("must be true or false")
@@ -170,6 +172,20 @@ def _convert(key: str, value: Any, where: str) -> Any:
               "--connect-timeout-s.")  # fmt: skip
 @click.option("--lead", type=float, help="Setpoint lead time in seconds (default 1).")
 @click.option("--bank-max-deg", type=float, help="Fixed-wing bank limit, deg (default 45).")
+@click.option("--flight-log", metavar="FILE|DIR", help="Write what this run received and "
+              "decided (protocols, neighbours, phases, APF acceleration, commands and ACKs, "
+              "failsafes) as JSON Lines to FILE, or to DIR/<vehicle>-<utc>.jsonl (default DIR: "
+              f"${FLIGHT_LOG_DIR_ENV} if set, else ./{DEFAULT_FLIGHT_LOG_DIR}); an existing "
+              "file is never overwritten. Read it with skylane log. Schema: "
+              "docs/flight-logs.md.")  # fmt: skip
+@click.option("--no-flight-log", is_flag=True, default=None, help="Write no flight log.")
+@click.option("--flight-log-max-mb", type=float, help="Start the next flight-log file at this "
+              "size, MiB (default 16).")  # fmt: skip
+@click.option("--flight-log-keep", type=int, help="Flight-log files kept, the newest "
+              "(default 8; the oldest is deleted when the next one starts).")  # fmt: skip
+@click.option("--tlog", metavar="FILE|DIR", help="Also write every MAVLink frame of the "
+              "autopilot link, both ways, as a tlog (MAVProxy's format; mavlogdump.py reads "
+              "it) to FILE or DIR/<vehicle>-<utc>.tlog.")  # fmt: skip
 @click.option("--speedup", type=click.FloatRange(min=1.0), default=None,
               help="(Default 1.) For a SITL run faster than real time (ArduPilot --speedup N, "
               "PX4_SIM_SPEED_FACTOR N). With --clock wall the executor's clock runs N times "
@@ -209,6 +225,13 @@ def onboard(
     missing = [k for k in ("mavlink", "vehicle", "network") if k not in values]
     if missing:
         raise CommandError(f"missing {', '.join('--' + m for m in missing)} (flag or config key)")
+    both = flags.get("flight_log") and flags.get("no_flight_log")
+    if both or (toml.get("flight-log") and toml.get("no-flight-log")):
+        where = "" if both else f"config {config_path}: "
+        raise CommandError(f"{where}flight-log and no-flight-log: give one of them")
+    if flags.get("flight_log"):  # the command line wins over the file
+        values.pop("no_flight_log", None)
+    _log_paths(values)
     from onboard.config import RunnerConfig, zenoh_settings  # the executor only when running
 
     cfg = RunnerConfig(**values)
@@ -218,6 +241,25 @@ def onboard(
         # a bad file is one line now, not after the autopilot's first HEARTBEAT
         session_config(zenoh_settings(cfg))
     asyncio.run(_main(cfg, speedup, clock_kind))
+
+
+def _log_paths(values: dict[str, Any]) -> None:
+    """Resolve --flight-log (default: a file in DEFAULT_FLIGHT_LOG_DIR) and --tlog to the
+    files this run writes, and say where they are."""
+    from onboard.flightlog.writer_io import resolve_path  # light: no MAVLink, no Zenoh
+
+    now = time.time()
+    if values.pop("no_flight_log", False):
+        values.pop("flight_log", None)
+    else:
+        env_dir = os.environ.get(FLIGHT_LOG_DIR_ENV)
+        default = env_dir.rstrip("/") + "/" if env_dir else DEFAULT_FLIGHT_LOG_DIR
+        spec = values.get("flight_log", default)
+        values["flight_log"] = str(resolve_path(spec, values["vehicle"], ".jsonl", now))
+        click.echo(f"skylane onboard: flight log {values['flight_log']}")
+    if "tlog" in values:
+        values["tlog"] = str(resolve_path(values["tlog"], values["vehicle"], ".tlog", now))
+        click.echo(f"skylane onboard: tlog {values['tlog']}")
 
 
 def scaled_clock(speedup: float) -> Callable[[], float]:

@@ -14,13 +14,16 @@ A leaf: it imports click and ``protocols`` only, so that every command module (a
   click's ranges turn a bad value (``--loss 1.5``) into one line and exit 2 before anything
   starts.
 - :func:`shown` (an option whose default the help shows) and :func:`path_option`.
+- :func:`read_config` and :func:`config_option`: ``--config FILE.toml`` whose keys are the
+  command's long flags (``onboard`` and ``ground``; the examples are in ``deploy/``).
 """
 
 from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Callable, Sequence
+import tomllib
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Literal, TypeVar, cast
@@ -181,3 +184,94 @@ def fault_options(
         return g
 
     return wrap
+
+
+# ------------------------------------------------------------------------ --config TOML
+def read_config(path: str | Path, allowed: Collection[str]) -> dict[str, Any]:
+    """The top-level table of the TOML file ``path``, every key one of ``allowed``.
+
+    Raises
+    ------
+    CommandError
+        The file cannot be read, is not TOML, or has a key not in ``allowed`` (one line
+        naming the file and the keys).
+    """
+    try:
+        with Path(path).open("rb") as f:
+            doc = tomllib.load(f)
+    except OSError as exc:
+        raise CommandError(f"cannot read config {path}: {exc.strerror or exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise CommandError(f"config {path} is not valid TOML: {exc}") from None
+    unknown = sorted(set(doc) - set(allowed))
+    if unknown:
+        raise CommandError(f"config {path}: unknown keys {unknown} (keys are the long flags)")
+    return doc
+
+
+def long_flags(command: click.Command) -> dict[str, click.Option]:
+    """The options a config file may set, by long flag without its dashes (``tick-s``):
+    every option of ``command`` but ``--config`` and ``--help``."""
+    flags: dict[str, click.Option] = {}
+    for param in command.params:
+        if not isinstance(param, click.Option):
+            continue
+        for opt in param.opts:
+            if opt.startswith("--") and opt not in ("--config", "--help"):
+                flags[opt[2:]] = param
+    return flags
+
+
+def _config_value(ctx: click.Context, option: click.Option, value: Any) -> Any:
+    """``value`` from a config file as ``option`` takes it, checked by the option's type."""
+    if option.is_flag:
+        if not isinstance(value, bool):
+            raise click.BadParameter("must be true or false")
+        return value
+    if isinstance(value, bool):
+        raise click.BadParameter("must be a value, not true or false")
+    if option.multiple:
+        value = [value] if not isinstance(value, list) else value
+    elif isinstance(value, list | dict):
+        raise click.BadParameter("must be a single value")
+    items = value if option.multiple else [value]
+    textual = isinstance(option.type, click.Path | click.types.StringParamType)
+    if textual and not all(isinstance(x, str) and x for x in items):
+        raise click.BadParameter("must be a non-empty string")
+    whole = isinstance(option.type, click.types.IntParamType)
+    if whole and not all(isinstance(x, int) for x in items):
+        raise click.BadParameter("must be a whole number")
+    option.type_cast_value(ctx, value)  # BadParameter: the type's own message
+    return value
+
+
+def _load_config(ctx: click.Context, param: click.Parameter, path: str | None) -> None:
+    if path is None or ctx.resilient_parsing:
+        return
+    flags = long_flags(ctx.command)
+    defaults: dict[str, Any] = {}
+    for key, value in read_config(path, flags).items():
+        option = flags[key]
+        try:
+            defaults[str(option.name)] = _config_value(ctx, option, value)
+        except click.BadParameter as exc:
+            raise CommandError(f"config {path}: {key}: {exc.message}") from None
+    ctx.default_map = {**(ctx.default_map or {}), **defaults}
+
+
+def config_option(f: F) -> F:
+    """``--config FILE``: a TOML file whose keys are the command's long flags (``tick-s =
+    0.2``, ``zenoh-listen = ["tcp/0.0.0.0:7447"]``, ``no-view = true``); its values become
+    the options' defaults, so a flag given on the command line wins. A bad file, an unknown
+    key or a bad value is one line naming it, exit status 2. The command does not see the
+    option (``expose_value=False``)."""
+    return click.option(
+        "--config",
+        "config",
+        metavar="FILE",
+        is_eager=True,
+        expose_value=False,
+        callback=_load_config,
+        help="TOML file whose keys are these long flags (deploy/ has a commented example); "
+        "flags on the command line win.",
+    )(f)

@@ -22,6 +22,8 @@ from typing import Any
 
 from ground.network import single_link_network
 from ground.station import GroundStation, estimate_lambda_s
+from ground.web.picture import StationPicture
+from ground.web.recording import Recorder
 from onboard.config import RunnerConfig
 from onboard.ports import ZenohInbox
 from onboard.runner import Runner
@@ -31,6 +33,7 @@ from protocols.wire.state import VehicleState, decode
 from skylane.demo.hosts import at_fix, group_request, waiting_link
 from skylane.demo.plan import Plan
 from skylane.demo.types import Progress
+from skylane.demo.web import web_for_demo
 from skylane.demo.world import World, WorldSitl, sitl_config
 from skylane.lockstep import MEMORY_ENDPOINT, LockstepHarness
 
@@ -132,7 +135,7 @@ class _Group:
     released: bool = False
 
 
-def run_fast(plan: Plan, out: Path, progress: Any = None) -> dict[str, Any]:
+def run_fast(plan: Plan, out: Path, progress: Any = None, web: str | None = None) -> dict[str, Any]:
     """Run ``plan`` in lockstep; the same result dictionary as the transports mode."""
     t0_wall = time.monotonic()
     config = sitl_config(plan)
@@ -162,70 +165,77 @@ def run_fast(plan: Plan, out: Path, progress: Any = None) -> dict[str, Any]:
     swapped = None
 
     meeting: dict[int, RunnerConfig] = {}
-    while sitl.time_s < plan.duration_s - 1e-9:
-        t = sitl.time_s
-        while pending and pending[0].start_s <= t:  # an executor starts: meet its autopilot
-            v = pending.pop(0)
-            harness.attach(v.index)
-            meeting[v.index] = RunnerConfig(
-                mavlink=MEMORY_ENDPOINT, vehicle=v.vehicle, network=plan.network
-            )
-            records[v.vehicle] = {
-                "vehicle": v.vehicle,
-                "phases": [],
-                "started_s": t,
-                "decisions": [],
-                "protocol_after_wall_s": None,
-                "failsafe": "",
-            }
-        for k, rc in list(meeting.items()):
-            if harness.meet(k):  # what onboard.startup.start does once the autopilot answers
-                zio = FakeZio(bus, rc.vehicle)
-                bus.zios[rc.vehicle] = zio
-                r = harness.runner(k, rc, zio)
-                r.config = replace(r.config, require_grant=True, **_no_own_admission(r))
-                if hasattr(r.state, "admission_asked_s"):
-                    r.state = replace(r.state, admission_asked_s=now())
-                zio.route = (link.link_id,)  # the route the ground publishes for every vehicle
-                runners[k] = r
-                del meeting[k]
-        sitl.advance(STEP_S)
-        harness.exchange()
-        for k, r in list(runners.items()):
-            r.tick()
-            rec = records[r.cfg.vehicle]
-            ph = str(r.state.phase)
-            if not rec["phases"] or rec["phases"][-1][1] != ph:
-                rec["phases"].append((round(sitl.time_s, 3), ph))
-                if r.state.phase is Phase.FAILSAFE:
-                    rec["failsafe"] = f"{r.state.failsafe_kind}: {r.state.failsafe_reason}"
-            if rec["protocol_after_wall_s"] is None and link.link_id in r.state.cache.links:
-                rec["protocol_after_wall_s"] = 0.0
-            if r.state.phase is Phase.EXITED:
-                done_at.setdefault(k, sitl.time_s)
-                if sitl.time_s - done_at[k] >= 2.0:
-                    del runners[k]
-                    harness.detach(k)
-                    bus.zios.pop(r.cfg.vehicle, None)
-        harness.exchange()
-        for g in groups.values():
-            _admission_step(plan, g, runners, bus, world, records, now)
-        if sitl.time_s >= next_ground:
-            next_ground = sitl.time_s + 0.1
-            bus.publish(station.tick())
-            m = station.snapshot().links[0]
-            metrics.append([round(sitl.time_s, 3), len(m.vehicles), m.min_separation_m,
-                            m.min_speed_mps, m.max_speed_mps, m.min_wall_distance_m,
-                            m.hamiltonian, m.version])  # fmt: skip
-        if plan.swap is not None and swapped is None and sitl.time_s >= plan.swap.at_s:
-            reply, pubs = station.on_swap(link.link_id, json.dumps(plan.swapped_doc()).encode())
-            bus.publish(pubs)
-            swapped = json.loads(reply)
-        if progress is not None and world.ticks % 250 == 0:
-            tr = world.truth
-            progress(Progress(sitl.time_s, plan.duration_s, time.monotonic() - t0_wall,
-                              len(tr.entered), len(tr.exited), tr.bins[-1].inside if tr.bins else 0,
-                              len(tr.violations)))  # fmt: skip
+    picture = StationPicture(station)
+    with (
+        Recorder(out / "run", picture, plan.epoch_unix_s) as recorder,
+        web_for_demo(picture, web, out),
+    ):
+        while sitl.time_s < plan.duration_s - 1e-9:
+            t = sitl.time_s
+            while pending and pending[0].start_s <= t:  # an executor starts: meet its autopilot
+                v = pending.pop(0)
+                harness.attach(v.index)
+                meeting[v.index] = RunnerConfig(
+                    mavlink=MEMORY_ENDPOINT, vehicle=v.vehicle, network=plan.network
+                )
+                records[v.vehicle] = {
+                    "vehicle": v.vehicle,
+                    "phases": [],
+                    "started_s": t,
+                    "decisions": [],
+                    "protocol_after_wall_s": None,
+                    "failsafe": "",
+                }
+            for k, rc in list(meeting.items()):
+                if harness.meet(k):  # what onboard.startup.start does once the autopilot answers
+                    zio = FakeZio(bus, rc.vehicle)
+                    bus.zios[rc.vehicle] = zio
+                    r = harness.runner(k, rc, zio)
+                    r.config = replace(r.config, require_grant=True, **_no_own_admission(r))
+                    if hasattr(r.state, "admission_asked_s"):
+                        r.state = replace(r.state, admission_asked_s=now())
+                    zio.route = (link.link_id,)  # the route the ground publishes for every vehicle
+                    runners[k] = r
+                    del meeting[k]
+            sitl.advance(STEP_S)
+            harness.exchange()
+            for k, r in list(runners.items()):
+                r.tick()
+                rec = records[r.cfg.vehicle]
+                ph = str(r.state.phase)
+                if not rec["phases"] or rec["phases"][-1][1] != ph:
+                    rec["phases"].append((round(sitl.time_s, 3), ph))
+                    if r.state.phase is Phase.FAILSAFE:
+                        rec["failsafe"] = f"{r.state.failsafe_kind}: {r.state.failsafe_reason}"
+                if rec["protocol_after_wall_s"] is None and link.link_id in r.state.cache.links:
+                    rec["protocol_after_wall_s"] = 0.0
+                if r.state.phase is Phase.EXITED:
+                    done_at.setdefault(k, sitl.time_s)
+                    if sitl.time_s - done_at[k] >= 2.0:
+                        del runners[k]
+                        harness.detach(k)
+                        bus.zios.pop(r.cfg.vehicle, None)
+            harness.exchange()
+            for g in groups.values():
+                _admission_step(plan, g, runners, bus, world, records, now)
+            if sitl.time_s >= next_ground:
+                next_ground = sitl.time_s + 0.1
+                bus.publish(station.tick())
+                recorder.maybe(now())
+                m = station.snapshot().links[0]
+                metrics.append([round(sitl.time_s, 3), len(m.vehicles), m.min_separation_m,
+                                m.min_speed_mps, m.max_speed_mps, m.min_wall_distance_m,
+                                m.hamiltonian, m.version])  # fmt: skip
+            if plan.swap is not None and swapped is None and sitl.time_s >= plan.swap.at_s:
+                reply, pubs = station.on_swap(link.link_id, json.dumps(plan.swapped_doc()).encode())
+                bus.publish(pubs)
+                swapped = json.loads(reply)
+            if progress is not None and world.ticks % 250 == 0:
+                tr = world.truth
+                inside = tr.bins[-1].inside if tr.bins else 0
+                progress(Progress(sitl.time_s, plan.duration_s, time.monotonic() - t0_wall,
+                                  len(tr.entered), len(tr.exited), inside,
+                                  len(tr.violations)))  # fmt: skip
     wall = time.monotonic() - t0_wall
     truth = world.finish().to_document()
     truth["stats"] = {"sim_s": sitl.time_s, "wall_s": wall, "realtime_factor": sitl.time_s / wall}

@@ -29,12 +29,14 @@ from typing import Any
 import numpy as np
 
 from onboard.config import RunnerConfig
+from onboard.flightlog.writer_io import resolve_path
 from onboard.guidance import GuidanceConfig, entering_acceleration, own_in_link
 from onboard.runner import Runner
 from onboard.startup import start
 from onboard.state import Phase
 from onboard.zenoh_io import ZenohIO
 from protocols import Link
+from protocols.document.geometry import inside_tube
 from protocols.wire import topics
 from protocols.wire.zenoh_config import ZenohSettings
 from skylane.demo.clock import SharedClock
@@ -120,6 +122,7 @@ class VehicleRecord:
     phases: list[tuple[float, str]] = field(default_factory=list)
     failsafe: str = ""
     latency_ms: float | None = None
+    resumed_s: float | None = None  # a restarted host handed it its grant inside the link
     error: str = ""
     neighbour_sources: dict[str, int] = field(default_factory=dict)  # most seen at once
     zenoh_faults: dict[str, float] | None = None  # what the fault injection did to its states
@@ -142,6 +145,10 @@ class Host:
         self.records: dict[str, VehicleRecord] = {}
         self.stop = asyncio.Event()
         self.active: dict[str, Runner] = {}  # vehicle -> running executor
+        # started before and killed (a chaos step): resume the groups already admitted
+        marker = run_dir / f"started.host{host}"
+        self.resumed = marker.exists()
+        marker.write_text(str(time.time()))
 
     def caught_up_s(self) -> float:
         """Simulated time up to which every running executor has taken in its telemetry
@@ -201,7 +208,11 @@ class Host:
                 tg.create_task(self._watch(runner, stop))
                 runners.append(runner)
             if len(runners) == len(members):
-                tg.create_task(self._admit(runners, members))
+                admitted = all((self.run_dir / "appear" / str(v.index)).exists() for v in members)
+                if self.resumed and admitted:
+                    tg.create_task(self._resume(runners, members))
+                else:
+                    tg.create_task(self._admit(runners, members))
 
     async def _start(
         self, v: VehiclePlan, stack: contextlib.AsyncExitStack, rec: VehicleRecord
@@ -217,6 +228,7 @@ class Host:
             # position is then noticed 0.1 simulated s later, not 0.1 x speed-up)
             rate_hz=10.0 * self.plan.speedup,
             max_rate_hz=50.0 * self.plan.speedup,
+            flight_log=self._flight_log(v.vehicle),
         )
         rec.started_wall_s = time.monotonic()
         # onboard.startup.start, with the Zenoh session opened off the event loop: a peer's
@@ -247,6 +259,15 @@ class Host:
         if hasattr(runner.state, "admission_asked_s"):
             runner.state = replace(runner.state, admission_asked_s=self.clock.now_unix_s())
         return runner
+
+    def _flight_log(self, vehicle: str) -> str:
+        """``skylane demo --out DIR`` (run_dir is DIR/run) -> DIR/flightlogs/<vehicle>.jsonl,
+        over a previous run's; one this run wrote (a host killed and restarted) is kept."""
+        path = self.run_dir.parent / "flightlogs" / f"{vehicle}.jsonl"
+        run_started = (self.run_dir / "plan.json").stat().st_mtime
+        if path.exists() and path.stat().st_mtime >= run_started:
+            path = resolve_path(str(path), vehicle, ".jsonl", time.time())
+        return str(path)
 
     async def _watch(self, runner: Runner, stop: asyncio.Event) -> None:
         """Record phases and the late-joiner latency; stop the executor after its exit."""
@@ -340,6 +361,37 @@ class Host:
                     pending.remove((r, v))
             await asyncio.sleep(POLL_WALL_S)
 
+    async def _resume(self, runners: list[Runner], members: list[VehiclePlan]) -> None:
+        """A restarted host's group that had been admitted: a member inside the link is
+        handed its grant at once (a new executor on an aircraft in flight re-engages; the
+        ground's journal holds the grant), one still upstream asks again (the ground answers
+        with the grant it keeps) and is released at its fix as usual."""
+        link_id = self.plan.link_id
+        waiting = list(zip(runners, members, strict=True))
+        upstream: list[tuple[Runner, VehiclePlan]] = []
+        while waiting and not self.stop.is_set():
+            now = self.clock.now_unix_s()
+            for r, v in list(waiting):
+                link = r.state.cache.active(link_id, now)
+                st = r.state
+                if link is None or st.telemetry is None or st.status is None:
+                    continue
+                q, _, _ = own_in_link(st.telemetry, link)
+                if bool(inside_tube(q.reshape(1, 3), link)[0]):
+                    r.state = replace(st, granted=st.granted | {link_id})
+                    rec = self.records[r.cfg.vehicle]
+                    rec.resumed_s = round(self.sim_s(), 3)
+                    log.warning("%s: resumed inside %s", r.cfg.vehicle, link_id)
+                    waiting.remove((r, v))
+                elif at_fix(r, link):
+                    upstream.append((r, v))
+                    waiting.remove((r, v))
+                elif not st.status.armed or float(q[0]) > 0.0:
+                    waiting.remove((r, v))  # past the link (parked): nothing to resume
+            await asyncio.sleep(POLL_WALL_S)
+        if upstream:
+            await self._admit([r for r, _ in upstream], [v for _, v in upstream])
+
     def schedule_appear(self, index: int, t_s: float) -> None:
         """Tell the SITL process (a file it polls) when to bring vehicle ``index`` in."""
         folder = self.run_dir / "appear"
@@ -353,6 +405,11 @@ class Host:
         key = topics.admission_key(self.plan.network, link_id)
         payload = json.dumps(request).encode()
         replies = await asyncio.to_thread(query_json, self.session, key, payload, 5.0)
+        if replies:  # every acknowledgement received, kept at once (the chaos tests compare
+            # them with the ground's journal after a kill -9)
+            with (self.run_dir / f"acks.host{self.host}.jsonl").open("a") as f:
+                f.write(json.dumps({"sim_s": round(self.sim_s(), 3), "reply": replies[0][1]}))
+                f.write("\n")
         return replies[0][1] if replies else None
 
     def document(self) -> dict[str, Any]:

@@ -26,12 +26,14 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import signal
 import socket
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -39,6 +41,7 @@ from typing import Any
 from ground.zenoh_io import open_session, send_swap
 from protocols.wire.zenoh_config import ZenohSettings
 from sitl.udp_io import free_udp_port_base
+from skylane.demo.chaos import Chaos, ChaosStep
 from skylane.demo.clock import SharedClock, create
 from skylane.demo.fast import run_fast
 from skylane.demo.plan import Plan, make_plan
@@ -84,10 +87,10 @@ def run(opts: DemoOptions, progress: ProgressFn | None = None) -> dict[str, Any]
     wall0 = time.monotonic()
     if opts.fast:
         plan = build_plan(opts, "fast")
-        results = run_fast(plan, out, progress)
+        results = run_fast(plan, out, progress, web=opts.web)
     else:
         plan = build_plan(opts, "transports")
-        results = run_transports(plan, out / "run", progress)
+        results = run_transports(plan, out / "run", progress, web=opts.web, chaos=opts.chaos)
     results["wall_s"] = time.monotonic() - wall0
     return write_report(plan, results, out, plots=opts.plots)
 
@@ -99,10 +102,13 @@ class _Children:
     def __init__(self, run_dir: Path) -> None:
         self.run_dir = run_dir
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
+        self.args: dict[str, tuple[str, ...]] = {}
+        self.killed: set[str] = set()  # down on purpose (a chaos step): not a failure
         self._logs: list[Any] = []
 
     def start(self, name: str, *args: str) -> None:
-        log = (self.run_dir / f"{name}.log").open("wb")
+        self.args[name] = args  # a chaos step starts it again the same way
+        log = (self.run_dir / f"{name}.log").open("ab")
         self._logs.append(log)
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         self.procs[name] = subprocess.Popen(
@@ -116,7 +122,7 @@ class _Children:
     def check(self) -> None:
         for name, p in self.procs.items():
             code = p.poll()
-            if code not in (None, 0):
+            if code not in (None, 0) and name not in self.killed:
                 tail = (self.run_dir / f"{name}.log").read_text(errors="replace")[-2000:]
                 raise RuntimeError(f"demo process {name} exited with {code}:\n{tail}")
 
@@ -140,7 +146,13 @@ class _Children:
             log.close()
 
 
-def run_transports(plan: Plan, run_dir: Path, progress: ProgressFn | None) -> dict[str, Any]:
+def run_transports(
+    plan: Plan,
+    run_dir: Path,
+    progress: ProgressFn | None,
+    web: str | None = None,
+    chaos: Sequence[ChaosStep] = (),
+) -> dict[str, Any]:
     run_dir.mkdir(parents=True, exist_ok=True)
     for stale in [*run_dir.glob("*"), *run_dir.glob("appear/*")]:
         if stale.is_file():
@@ -155,7 +167,7 @@ def run_transports(plan: Plan, run_dir: Path, progress: ProgressFn | None) -> di
     swapped: dict[str, Any] | None = None
     try:
         names = plan.process_names()
-        kids.start("ground", "ground", str(run_dir))
+        kids.start("ground", "ground", str(run_dir), *([web] if web else []))
         for h in range(plan.hosts):
             kids.start(f"host{h}", "host", str(run_dir), str(h))
         if plan.rogue is not None:
@@ -171,9 +183,22 @@ def run_transports(plan: Plan, run_dir: Path, progress: ProgressFn | None) -> di
                 raise RuntimeError(f"demo processes {missing} not ready within 120 s")
             time.sleep(0.05)
         t_ready = time.monotonic()
+
+        def release(name: str) -> None:  # a dead part must not hold the SITL back
+            kids.killed.add(name)
+            clock.beat(plan.beat_slot(name), math.inf)
+
+        def restart(name: str) -> None:
+            kids.killed.discard(name)
+            kids.start(name, *kids.args[name])
+
+        monkey = Chaos(chaos, kids.procs, restart, release, run_dir)
+        if web and (run_dir / "web-url").exists():
+            print(f"skylane demo: web map on {(run_dir / 'web-url').read_text()}", file=sys.stderr)
         while kids.procs["world"].poll() is None:
             kids.check()
             sim = clock.sim_s()
+            monkey.poll(sim, time.monotonic() - wall0)
             if plan.swap is not None and swapped is None and sim >= plan.swap.at_s:
                 swapped = _swap(plan)
             if progress is not None:
@@ -198,6 +223,8 @@ def run_transports(plan: Plan, run_dir: Path, progress: ProgressFn | None) -> di
         kids.close()
         clock.close()
     results: dict[str, Any] = {"startup_wall_s": startup_s, "swap_reply": swapped}
+    if chaos:
+        results["chaos"] = monkey.document()
     for name in ["world", "ground"] + [f"host{h}" for h in range(plan.hosts)]:
         path = run_dir / f"{name}.json"
         results[name] = json.loads(path.read_text()) if path.exists() else None

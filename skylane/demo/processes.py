@@ -173,21 +173,31 @@ async def _serve_paced(
 
 
 # ------------------------------------------------------------------------------- ground
-def ground_main(run_dir: Path) -> None:
+def ground_main(run_dir: Path, web: str | None = None) -> None:
+    import os
+
+    from ground.journal.sqlite_io import JournalFile
     from ground.network import load_network_file
     from ground.station import GroundStation, estimate_lambda_s
+    from ground.web.picture import StationPicture
+    from ground.web.recording import Recorder
     from ground.zenoh_io import GroundNode, open_session
     from protocols.wire.zenoh_config import ZenohSettings
+    from skylane.demo.web import web_for_demo
 
     plan = Plan.read(run_dir / "plan.json")
     clock = SharedClock(run_dir / "clock.bin", plan.epoch_unix_s, plan.speedup)
     network = load_network_file(run_dir / "link.json")
     vehicles = [v.vehicle for v in plan.vehicles]
+    # the journal (issue 18): a ground killed and started again resumes from it
+    journal = JournalFile(run_dir / "ground.journal", network.name)
     station = GroundStation(
         network,
         clock=clock.now_unix_s,
         routes={v: (plan.link_id,) for v in vehicles},
         lambda_for=partial(estimate_lambda_s, trials=8),
+        journal=journal,
+        start_doc={"pid": os.getpid(), "sim_s": round(clock.sim_s(), 3)},
     )
     lock = threading.Lock()
     alerts: list[dict[str, Any]] = []
@@ -202,6 +212,18 @@ def ground_main(run_dir: Path) -> None:
         return reply
 
     station.on_admission = admission  # type: ignore[method-assign]
+    # every state the ground received, with its arrival time (ground clock): the monitor's
+    # input, to replay it offline (tests/ground: a lossy trace for the malfunction test)
+    states_log = (run_dir / "ground-states.jsonl").open("a", buffering=1 << 16)
+    on_state = station.on_state
+
+    def state_in(payload: bytes) -> None:
+        rx = clock.now_unix_s()
+        on_state(payload)
+        with lock:
+            states_log.write(f'{{"rx_unix_s":{rx!r},"state":{payload.decode(errors="replace")}}}\n')
+
+    station.on_state = state_in  # type: ignore[method-assign]
 
     def on_alert(sample: Any) -> None:
         try:
@@ -214,9 +236,13 @@ def ground_main(run_dir: Path) -> None:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
+    picture = StationPicture(station)
     with (
         open_session(ZenohSettings(listen=(plan.zenoh_endpoint,))) as session,
         GroundNode(station, session) as node,
+        # append: a ground restarted in the run (--chaos) goes on with the same recording
+        Recorder(run_dir, picture, plan.epoch_unix_s, append=True) as recorder,
+        web_for_demo(picture, web, run_dir),
     ):
         sub = session.declare_subscriber(topics.alerts_selector(plan.network), on_alert)
         _ready(run_dir, "ground")
@@ -230,12 +256,17 @@ def ground_main(run_dir: Path) -> None:
                 continue
             next_s = now + 0.1
             node.step()
+            recorder.maybe(clock.now_unix_s())
             m = station.snapshot().links[0]
             metrics.append(
                 [round(now, 3), len(m.vehicles), m.min_separation_m, m.min_speed_mps,
                  m.max_speed_mps, m.min_wall_distance_m, m.hamiltonian, m.version]
             )  # fmt: skip
         sub.undeclare()
+    station.close("end of the demo")
+    journal.close()
+    with lock:
+        states_log.close()
     with lock:
         doc = {
             "metric_columns": [
@@ -297,7 +328,7 @@ def main(argv: list[str] | None = None) -> int:
     if role == "world":
         world_main(run_dir, args[2:])
     elif role == "ground":
-        ground_main(run_dir)
+        ground_main(run_dir, args[2] if len(args) > 2 else None)
     elif role == "host":
         host_main(run_dir, int(args[2]))
     elif role == "rogue":

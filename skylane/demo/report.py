@@ -119,9 +119,14 @@ def summarise(plan: Plan, results: dict[str, Any]) -> dict[str, Any]:
         "admissions": len(ground.get("admissions", [])),
         "sitl": stats,
         "startup_wall_s": results.get("startup_wall_s"),
+        # the SITL's truth once per period: where each vehicle inside was, link frame, m
+        # (the replay of the run's picture is checked against them, tests/web)
+        "snapshots": world.get("snapshots", []),
     }
     if plan.faults is not None:
         report["faults"] = _fault_summary(plan, stats, vehicles, failsafes)
+    if results.get("chaos"):
+        report["chaos"] = results["chaos"]["timeline"]
     if plan.rogue is not None:
         t_in = world.get("rogue_entered_s")
         rogue_alerts = [
@@ -369,6 +374,15 @@ def markdown(r: dict[str, Any], figures: list[str]) -> str:
                   f"telemetry late): {f.get('held_steps', 0)}; telemetry streams asked for "
                   f"again: {f.get('stream_requests', 0)}; failsafes: {f['failsafes']}.",
                   ""]  # fmt: skip
+    if r.get("chaos"):
+        lines += ["Chaos (kill -9 and restart, skylane.demo.chaos): what happened when.", "",
+                  "| simulated s | wall s | part | event |", "|---|---|---|---|"]  # fmt: skip
+        for c in r["chaos"]:
+            more = ", ".join(f"{k} {v}" for k, v in c.items()
+                             if k not in ("sim_s", "wall_s", "part", "event"))  # fmt: skip
+            lines.append(f"| {c['sim_s']} | {c['wall_s']} | {c['part']} | {c['event']}"
+                         f"{' (' + more + ')' if more else ''} |")  # fmt: skip
+        lines.append("")
     for v in r["violations"][:20]:
         lines.append(f"- violation {v['kind']} {v['vehicle']} at {v['t_s']} s: {v['value']} "
                      f"(limit {v['limit']}, {v['source']})")  # fmt: skip

@@ -6,14 +6,26 @@ transports and the ``--fast`` mode report to the progress display while they run
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 from protocols.wire.faults import FaultConfig
+from skylane.demo.chaos import ChaosStep
 
 ROOT = Path(__file__).resolve().parents[2]
-DEFAULT_LINK = ROOT / "examples" / "paper-link.json"
+
+
+def _examples_dir() -> Path:
+    """``examples/`` of the checkout, else the copy a wheel installs under ``share/skylane``."""
+    checkout = ROOT / "examples"
+    if checkout.is_dir():
+        return checkout
+    return Path(sys.prefix) / "share" / "skylane" / "examples"
+
+
+DEFAULT_LINK = _examples_dir() / "paper-link.json"
 
 
 @dataclass(frozen=True)
@@ -34,6 +46,9 @@ class DemoOptions:
     swap_v_hat_mps: tuple[float, float, float] = (15.0, 0.0, 0.0)
     plots: bool = True
     faults: FaultConfig | None = None  # --loss, --jitter-ms, ...: see skylane.commands.options
+    web: str | None = None  # --web [HOST:]PORT: the ground's page (skylane.demo.web)
+    #: kill -9 and restart parts during a run through the transports (skylane.demo.chaos)
+    chaos: tuple[ChaosStep, ...] = ()
 
 
 @dataclass

@@ -230,3 +230,121 @@ def test_a_lagging_but_compliant_autopilot_is_not_a_malfunction(paper_link, cloc
             noisy = p + rng.normal(0.0, 0.1, p.shape)
             alerts += feed(mon, paper_link, clock, zip(ids, q, noisy, strict=True), seq=k)
     assert [x for x in alerts if x.kind == "malfunction"] == []
+
+
+def _lossy_feed(link, clock, ids, track, rng, *, loss=0.2, max_delay_s=0.1, period_s=0.1):  # type: ignore[no-untyped-def]
+    """A monitor fed as over a bad link: each state (stamped with its own time) is lost
+    with probability ``loss`` or arrives up to ``max_delay_s`` late; ticks every 0.1 s."""
+    mon = authorised(link, clock, ids)
+    t0 = clock.t
+    inbox: list[tuple[float, int, str, object]] = []
+    alerts = []
+    for k, (t_s, q, p) in enumerate(track):
+        for i, vid in enumerate(ids):
+            if rng.random() >= loss:
+                inbox.append((t_s + rng.uniform(0.0, max_delay_s), k, vid, (q[i], p[i], t_s)))
+        now = t_s
+        inbox.sort(key=lambda x: x[0])
+        while inbox and inbox[0][0] <= now:
+            _, seq, vid, (qi, pi, ti) = inbox.pop(0)
+            mon.ingest(state_of(link, vid, qi, pi, t0 + ti, seq), t0 + now)
+        clock.t = t0 + now
+        alerts += mon.tick(clock.t)
+    return [a for a in alerts if a.kind == "malfunction"]
+
+
+def _pairs_following_the_law(link, rng, seconds, *, tau_s=1.0, faulty=None):  # type: ignore[no-untyped-def]
+    """Pairs of vehicles 7-9 m apart (inside r*: they push each other), the law followed
+    through a first-order lag; the ``faulty`` one holds its velocity. (t, q, p) every 0.1 s."""
+    from protocols.control.apf import acceleration
+
+    n, dt_s = 6, 0.02
+    lead = np.repeat(60.0 * np.arange(n // 2) + 60.0, 2)
+    q = np.column_stack([lead + np.tile([0.0, 4.0], n // 2), np.tile([-3.5, 3.5], n // 2)
+                         + rng.uniform(-1, 1, n), rng.uniform(-2, 2, n)])  # fmt: skip
+    p = link.v_hat_mps + rng.uniform(-1.5, 1.5, (n, 3)) * [1, 0.5, 0.2]
+    a = np.zeros((n, 3))
+    out = []
+    for k in range(int(seconds / dt_s)):
+        a += (acceleration(q, p, link) - a) * dt_s / tau_s
+        if faulty is not None:
+            a[faulty] = 0.0
+        p = p + dt_s * a
+        q = q + dt_s * p
+        if k % 5 == 0:
+            out.append((k * dt_s, q.copy(), p.copy()))
+    return [f"v{i}" for i in range(n)], out
+
+
+def test_lost_and_late_states_of_compliant_aircraft_raise_no_malfunction(paper_link, clock):
+    """Issue 18 item 6: with 20 % of the states lost and the rest up to 100 ms late, the
+    neighbours' last states are of other times than the vehicle's own; judged as if they
+    were simultaneous, the pair forces come out wrong by metres of relative position and a
+    compliant vehicle was flagged (4 false alerts in a 30-minute lossy demo)."""
+    for seed in range(2):
+        rng = np.random.default_rng(seed)
+        ids, track = _pairs_following_the_law(paper_link, rng, 25.0)
+        assert _lossy_feed(paper_link, clock, ids, track, rng) == [], seed
+
+
+def test_a_malfunction_is_still_seen_through_lost_and_late_states(paper_link, clock):
+    rng = np.random.default_rng(5)
+    ids, track = _pairs_following_the_law(paper_link, rng, 25.0, faulty=2)
+    bad = _lossy_feed(paper_link, clock, ids, track, rng)
+    assert {a.vehicle for a in bad} == {"v2"}
+
+
+def test_back_in_its_link_after_a_silence_is_not_rogue(paper_link, clock) -> None:
+    """An executor that died (its host killed) goes stale; a new one on the same aircraft,
+    still inside the link it was admitted to, is not a rogue entry (issue 18 item 4)."""
+    mon = authorised(paper_link, clock, ["a"])
+    assert kinds(feed(mon, paper_link, clock, [("a", [50.0, 0, 0], [10.0, 0, 0])])) == []
+    clock.t += 30.0  # past the grant's late-entry tolerance; no state meanwhile
+    assert kinds(mon.tick(clock.t)) == [("stale", "a")]
+    back = feed(mon, paper_link, clock, [("a", [350.0, 0, 0], [10.0, 0, 0])], seq=1)
+    assert kinds(back) == []
+    other = Monitor({paper_link.link_id: paper_link})  # never authorised: still a rogue
+    assert kinds(feed(other, paper_link, clock, [("b", [50.0, 0, 0], [10.0, 0, 0])])) == [
+        ("rogue", "b")
+    ]
+
+
+def _replay(paper_link, name: str) -> list:  # type: ignore[no-untyped-def]
+    """Feed the monitor a recorded lossy trace (the states the demo's ground received, with
+    their arrival times: ``skylane demo --loss 0.2 --jitter-ms 50 --seed 1``, the first
+    four aircraft's first 32 s); tick every 0.1 s of ground time."""
+    import gzip
+    import json
+
+    from ground_testkit import ROOT
+
+    from protocols.wire.state import decode
+
+    path = ROOT / "tests" / "data" / f"lossy-states-{name}.jsonl.gz"
+    with gzip.open(path, "rt") as f:
+        rows = [json.loads(line) for line in f]
+    mon = Monitor({paper_link.link_id: paper_link})
+    alerts = []
+    tick = rows[0]["rx_unix_s"]
+    for row in rows:
+        while row["rx_unix_s"] >= tick:
+            alerts += mon.tick(tick)
+            tick += 0.1
+        state = decode(json.dumps(row["state"]).encode())
+        mon.authorise(state.vehicle, paper_link.link_id, 0.0)
+        mon.ingest(state, row["rx_unix_s"])
+    return [a for a in alerts if a.kind == "malfunction"]
+
+
+def test_a_recorded_lossy_trace_of_compliant_aircraft_raises_no_malfunction(paper_link):
+    """20 % of the states lost, the rest up to 50 ms late (and the executors' own telemetry
+    as lossy): nothing is flagged once the aircraft do fly the law."""
+    assert _replay(paper_link, "after-fix") == []
+
+
+def test_the_recorded_trace_before_the_executor_fix_is_a_true_malfunction(paper_link):
+    """The same run before the fix of the fixed-wing speed reference (onboard/executor.py:
+    a step on a stalled clock reset it): uav001 entered at 6.2 m/s and was held there while
+    the law asked for 10 m/s. The monitor's alert was right: the aircraft did not follow."""
+    bad = _replay(paper_link, "before-fix")
+    assert {a.vehicle for a in bad} == {"uav001"}

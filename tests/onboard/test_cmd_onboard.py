@@ -144,3 +144,71 @@ def test_bad_endpoint_url(capsys: pytest.CaptureFixture[str]) -> None:
     ]
     assert main(argv) == 2
     assert "is not udpin://HOST:PORT" in capsys.readouterr().err
+
+
+def test_help_names_the_flight_log_options(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["onboard", "--help"]) == 0
+    out = capsys.readouterr().out
+    for flag in ("--flight-log FILE|DIR", "--no-flight-log", "--flight-log-max-mb",
+                 "--flight-log-keep", "--tlog FILE|DIR", "SKYLANE_FLIGHT_LOG_DIR"):  # fmt: skip
+        assert flag in out, flag
+
+
+@pytest.mark.parametrize(
+    ("toml", "needle"),
+    [
+        ("flight-log-keep = 0", "flight-log-keep: must be a whole number >= 1, got 0"),
+        ('flight-log-keep = "3"', "flight-log-keep: must be a whole number >= 1, got '3'"),
+        ("flight-log-max-mb = -1", "flight-log-max-mb: must be positive"),
+        ('flight-log = ""', "flight-log: must be a non-empty string"),
+        ('flight-log = "a.jsonl"\nno-flight-log = true', "flight-log and no-flight-log: give one"),
+    ],
+)
+def test_bad_flight_log_keys_are_one_line_exit_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], toml: str, needle: str
+) -> None:
+    base = 'mavlink = "udpout://127.0.0.1:9"\nvehicle = "v"\nnetwork = "n"\n'
+    _bad_config_is_one_line_exit_2(tmp_path, capsys, base + toml, needle)
+
+
+def test_the_default_flight_log_is_printed_and_opens_only_once_the_autopilot_answers(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Default: a file in $SKYLANE_FLIGHT_LOG_DIR (else ./flightlogs/), named on stdout; an
+    autopilot that never answers leaves no empty log behind (a restarting service)."""
+    monkeypatch.setenv("SKYLANE_FLIGHT_LOG_DIR", str(tmp_path / "logs"))
+    argv = ["onboard", "--mavlink", "udpout://127.0.0.1:9", "--vehicle", "uav1", "--network",
+            "n", "--no-zenoh", "--connect-timeout-s", "0.3"]  # fmt: skip
+    assert main(argv) == 2
+    out, err = capsys.readouterr()
+    (line,) = out.splitlines()
+    assert line.startswith(f"skylane onboard: flight log {tmp_path / 'logs'}/uav1-")
+    assert line.endswith("Z.jsonl") and "no autopilot HEARTBEAT" in err
+    assert list((tmp_path / "logs").iterdir()) == []
+    assert main([*argv, "--no-flight-log"]) == 2
+    assert capsys.readouterr().out == ""
+
+
+def test_an_unwritable_flight_log_fails_before_waiting(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    argv = ["onboard", "--mavlink", "udpout://127.0.0.1:9", "--vehicle", "uav1", "--network",
+            "n", "--no-zenoh", "--connect-timeout-s", "600", "--flight-log",
+            str(blocker / "f.jsonl")]  # fmt: skip
+    assert main(argv) == 2  # at once, not after the 600 s HEARTBEAT wait
+    err = capsys.readouterr().err.strip()
+    assert err == f"skylane: cannot create the flight log directory {blocker}: a file is in the way"
+
+
+def test_a_flight_log_too_small_to_rotate_fails_before_waiting(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    argv = ["onboard", "--mavlink", "udpout://127.0.0.1:9", "--vehicle", "uav1", "--network",
+            "n", "--no-zenoh", "--connect-timeout-s", "600", "--flight-log",
+            str(tmp_path / "f.jsonl"), "--flight-log-max-mb", "0.001"]  # fmt: skip
+    assert main(argv) == 2
+    assert capsys.readouterr().err.strip() == (
+        "skylane: flight log rotation: max size 1048 bytes (>= 4096) and 8 files kept (>= 1)"
+    )

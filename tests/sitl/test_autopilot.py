@@ -190,8 +190,10 @@ def test_heartbeat_identifies_the_firmware(
     assert hb.base_mode & 1 and not hb.base_mode & 128
     g.advance(flavour.boot_s + 1.0)
     assert g.heartbeat().custom_mode == initial
-    assert g.heartbeat().system_status == 3  # STANDBY
+    # ArduPilot: STANDBY once booted; PX4: UNINIT until it can arm (measured, docs/sitl.md)
+    assert g.heartbeat().system_status == (3 if autopilot == 3 else 0)
     g.advance(2.0)  # the pre-arm delay
+    assert g.heartbeat().system_status == 3  # STANDBY
     assert g.arm() == Result.ACCEPTED
     g.advance(1.1)  # the next 1 Hz heartbeat
     assert g.heartbeat().base_mode & 128 and g.heartbeat().system_status == 4  # ARMED, ACTIVE
@@ -382,7 +384,8 @@ def test_arducopter_takeoff_velocity_and_the_3s_guided_timeout() -> None:
 def test_arducopter_streams_only_heartbeat_until_asked() -> None:
     g = Gcs(VehicleSpec(COPTER, 1))
     g.advance(5.0)
-    assert set(g.msgs) <= {"HEARTBEAT", "STATUSTEXT"}
+    # and HOME_POSITION once, when home is set (GCS::send_home_position to every link)
+    assert set(g.msgs) <= {"HEARTBEAT", "STATUSTEXT", "HOME_POSITION"}
     g.send(mav.MAVLink_request_data_stream_message(1, 1, 6, 4, 1))  # POSITION at 4 Hz
     g.advance(5.0)
     t = [m.time_boot_ms for m in g.msgs["GLOBAL_POSITION_INT"]]
@@ -594,6 +597,10 @@ def test_requested_messages() -> None:
     assert g.cmd(Cmd.REQUEST_MESSAGE, 148) == Result.ACCEPTED
     av = g.msgs["AUTOPILOT_VERSION"][-1]
     assert av.capabilities & 16  # PARAM_ENCODE_BYTEWISE
+    # before home is known (the end of boot for PX4) the request is taken and not answered
+    assert g.cmd(Cmd.REQUEST_MESSAGE, 242) == Result.ACCEPTED
+    assert "HOME_POSITION" not in g.msgs
+    g.advance(PX4_MC.boot_s)
     assert g.cmd(Cmd.REQUEST_MESSAGE, 242) == Result.ACCEPTED
     home = g.msgs["HOME_POSITION"][-1]
     assert_allclose(
