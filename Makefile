@@ -27,12 +27,15 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(BIN)/mypy protocols
 
-# two xdist workers: the firmware flights and transport demos run one after another on one of
-# them (their xdist_group, tests/conftest.py), everything else on the other
+# Two xdist workers for everything but the real firmware (the transport demos share one
+# worker's queue: their xdist_group, tests/conftest.py); then the real ArduPilot and PX4
+# flights one after another with the machine to themselves (three PX4 SIHs beside a loaded
+# worker ran below their speed factor, and starved the tests beside them 60-fold)
 pytest: $(STAMP)
 	@test -x /usr/bin/chromium || [ "$$(id -u)" != 0 ] || { echo "skylane: installing Debian's chromium for the browser tests (tests/web)"; \
 		apt-get update -qq >/dev/null && apt-get install -y -qq --no-install-recommends chromium >/dev/null; }
-	$(BIN)/python -m pytest -q -n 2 --dist loadgroup --durations=15
+	$(BIN)/python -m pytest -q -n 2 --dist loadgroup -m "not real_autopilot" --durations=15
+	$(BIN)/python -m pytest -q -m real_autopilot --durations=10
 
 test: lint typecheck pytest
 

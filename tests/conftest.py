@@ -42,9 +42,10 @@ def _own_state_dir(
     monkeypatch.setenv("SKYLANE_STATE_DIR", str(tmp_path_factory.mktemp("state")))
 
 
-# `make test` runs the suite on two xdist workers (`-n 2 --dist loadgroup`). The tests that
-# fly real firmware or whole demos through the transports are sensitive to a loaded host and
-# some bind the firmware's fixed ports (PX4 instance 0 sends to udp 14540): they share one
+# `make test` runs the suite but the real firmware on two xdist workers (`-n 2 --dist
+# loadgroup`), then the real firmware alone. The tests that fly real firmware or whole demos
+# through the transports are sensitive to a loaded host and some bind the firmware's fixed
+# ports (PX4 instance 0 sends to udp 14540): whenever they run under xdist they share one
 # group, so one worker runs them one after another while the other worker takes the rest.
 SERIAL_DIRS = ("real", "conformance", "e2e")
 
