@@ -75,21 +75,34 @@ class StandIn:
         self.sock.sendto(bytes(msg.pack(m)), self.peer)
 
 
-def pure_step_s(samples: int = 2000) -> list[float]:
-    """Time of the pure step alone (FOLLOWING, no neighbours), seconds per call."""
+T0_S = 1.0e9  # the pure steps' clock
+
+
+def _inside_the_link() -> tuple[ExecutorConfig, OwnTelemetry, Any]:
+    """An ArduCopter executor 100 m into L1 after its first step, and its telemetry there."""
     link = load_link(LINK_FILE)
     cfg = ExecutorConfig("bench", link.network, AutopilotKind.ARDUCOPTER, route=("L1",))
     lat, lon, alt = link_to_geodetic(np.array([[100.0, 0.0, 0.0]]), link)
     offer = ProtocolOffer(0.0, str(LINK_FILE), link.document)
-    t0 = 1.0e9
-    tel = OwnTelemetry(t0, float(lat[0]), float(lon[0]), float(alt[0]), (0.0, 10.0, 0.0))
-    status = AutopilotStatus(t0, "GUIDED", True)
-    state, _ = step(initial_state(cfg), Inputs(tel, status, protocols=(offer,)), t0, cfg)
+    tel = OwnTelemetry(T0_S, float(lat[0]), float(lon[0]), float(alt[0]), (0.0, 10.0, 0.0))
+    status = AutopilotStatus(T0_S, "GUIDED", True)
+    state, _ = step(initial_state(cfg), Inputs(tel, status, protocols=(offer,)), T0_S, cfg)
+    return cfg, tel, state
+
+
+def _inputs_at(tel: OwnTelemetry, i: int) -> tuple[float, Inputs]:
+    """The i-th 20 Hz step's time and inputs: the same position, GUIDED."""
+    now = T0_S + 0.05 * i
+    tel_i = OwnTelemetry(now, tel.lat_deg, tel.lon_deg, tel.alt_m, tel.vel_ned_mps)
+    return now, Inputs(tel_i, AutopilotStatus(now, "GUIDED", True))
+
+
+def pure_step_s(samples: int = 2000) -> list[float]:
+    """Time of the pure step alone (FOLLOWING, no neighbours), seconds per call."""
+    cfg, tel, state = _inside_the_link()
     out = []
     for i in range(samples):
-        now = t0 + 0.05 * i
-        tel_i = OwnTelemetry(now, tel.lat_deg, tel.lon_deg, tel.alt_m, tel.vel_ned_mps)
-        inputs = Inputs(tel_i, AutopilotStatus(now, "GUIDED", True))
+        now, inputs = _inputs_at(tel, i)
         start_s = time.perf_counter()
         state, _ = step(state, inputs, now, cfg)
         out.append(time.perf_counter() - start_s)
@@ -99,22 +112,13 @@ def pure_step_s(samples: int = 2000) -> list[float]:
 def recorder_step_s(samples: int = 2000) -> list[float]:
     """Time of the flight-log recorder after each pure step (as :meth:`Runner.tick` calls it,
     a sample record every other step, written to a real file), seconds per call."""
-    link = load_link(LINK_FILE)
-    cfg = ExecutorConfig("bench", link.network, AutopilotKind.ARDUCOPTER, route=("L1",))
-    lat, lon, alt = link_to_geodetic(np.array([[100.0, 0.0, 0.0]]), link)
-    offer = ProtocolOffer(0.0, str(LINK_FILE), link.document)
-    t0 = 1.0e9
-    tel = OwnTelemetry(t0, float(lat[0]), float(lon[0]), float(alt[0]), (0.0, 10.0, 0.0))
-    state, _ = step(initial_state(cfg), Inputs(tel, AutopilotStatus(t0, "GUIDED", True),
-                                               protocols=(offer,)), t0, cfg)  # fmt: skip
+    cfg, tel, state = _inside_the_link()
     out = []
     with tempfile.TemporaryDirectory() as tmp:
-        writer = FlightLogWriter(Path(tmp) / "bench.jsonl", {"flight": "bench"}, clock=lambda: t0)
+        writer = FlightLogWriter(Path(tmp) / "bench.jsonl", {"flight": "bench"}, clock=lambda: T0_S)
         recorder = Recorder(writer.write, writer.context)
         for i in range(samples):
-            now = t0 + 0.05 * i
-            tel_i = OwnTelemetry(now, tel.lat_deg, tel.lon_deg, tel.alt_m, tel.vel_ned_mps)
-            inputs = Inputs(tel_i, AutopilotStatus(now, "GUIDED", True))
+            now, inputs = _inputs_at(tel, i)
             before = state
             state, result = step(state, inputs, now, cfg)
             start_s = time.perf_counter()

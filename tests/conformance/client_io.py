@@ -23,6 +23,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from sitl.firmware.flavours import FLAVOURS
 from tests.conformance.transcript import Transcript
+from tests.kit.mavlink_udp import udp_messages
 from tests.kit.waiting import wait_for
 
 
@@ -102,25 +103,14 @@ class Client:
 
     # ------------------------------------------------------------------ receiving
     def _read(self) -> None:
-        parser = mav.MAVLink(None)
-        parser.robust_parsing = True
-        while not self._stop.is_set():
-            try:
-                data, addr = self.sock.recvfrom(65536)
-            except (TimeoutError, OSError):
+        for m, addr in udp_messages(self.sock, self._stop):
+            if m.get_srcSystem() != self.sysid or m.get_type() == "BAD_DATA":
                 continue
-            try:
-                msgs = parser.parse_buffer(data) or []
-            except Exception:  # a malformed frame: skip it, as a GCS does
-                continue
-            for m in msgs:
-                if m.get_srcSystem() != self.sysid or m.get_type() == "BAD_DATA":
-                    continue
-                self.peer = addr
-                with self.lock:
-                    self._handle(m)
-                    if self.on_change is not None:
-                        self._report(m)
+            self.peer = addr
+            with self.lock:
+                self._handle(m)
+                if self.on_change is not None:
+                    self._report(m)
 
     def _report(self, m: Any) -> None:
         assert self.on_change is not None

@@ -13,6 +13,7 @@ Waits are conditions with deadlines (tests.kit.waiting), never sleeps.
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import math
 import os
@@ -28,7 +29,9 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from tests.kit.waiting import wait_for
+from onboard.state import Phase
+from tests.kit.mavlink_udp import udp_messages
+from tests.kit.waiting import async_wait_for, wait_for
 
 ROOT = Path(__file__).resolve().parents[2]
 MAVPROXY = Path(sys.executable).with_name("mavproxy.py")
@@ -243,20 +246,9 @@ class GroundStation:
             self.send(beat)
 
     def _read(self) -> None:
-        parser = mavlink.MAVLink(None)
-        parser.robust_parsing = True
-        while not self._stop.is_set():
-            try:
-                data, addr = self.sock.recvfrom(65536)
-            except (TimeoutError, OSError):
-                continue
+        for m, addr in udp_messages(self.sock, self._stop):
             self.peer = addr
-            try:
-                msgs = parser.parse_buffer(data) or []
-            except Exception:  # garbage on a test socket: skip it
-                continue
-            for m in msgs:
-                self._handle(m)
+            self._handle(m)
 
     def _handle(self, m: Any) -> None:
         t = m.get_type()
@@ -429,8 +421,6 @@ async def start_executor(cfg_at: Any, stack: contextlib.AsyncExitStack, **clocks
     own, as a task; returns ``(task, port)`` once its socket is bound, before any router
     sends to it (``cfg_at(port)`` makes its RunnerConfig). A port another process took
     between the choice and the bind is replaced by another one."""
-    import asyncio
-
     from onboard.autopilot.mavlink_io import MavlinkUnavailable
     from onboard.startup import start
     from tests.kit.waiting import async_wait_for
@@ -445,3 +435,38 @@ async def start_executor(cfg_at: Any, stack: contextlib.AsyncExitStack, **clocks
             continue
         return task, port
     raise AssertionError("the executor could not bind a UDP port in 3 tries")
+
+
+def check_undisturbed(runner: Any, gcs: GroundStation, tap: CommandTap, kind: str,
+                      t_gcs: float, guided: int, phase: Any) -> None:  # fmt: skip
+    """After the GCS's own traffic from ``t_gcs`` on: the executor still FOLLOWING with no
+    refusal, the GCS's ACKs not taken as its own, commands sent throughout, still GUIDED."""
+    store = runner.mav.store
+    assert runner.state.phase is Phase.FOLLOWING, phase()
+    assert runner.state.refusals == 0 and not runner.state.failsafe_kind
+    if kind == "mavproxy":  # MAVProxy sends every ACK to every output
+        assert store.foreign_acks >= 4, store.foreign_acks
+    else:  # mavlink-router routes an ACK to the endpoint of its target only
+        assert store.foreign_acks == 0, store.foreign_acks
+    disturbed = tap.commanding(t_gcs)
+    assert len(disturbed) > 20, disturbed  # it kept commanding throughout
+    assert gcs.mode == guided
+
+
+async def check_rtl_hands_back(runner: Any, gcs: GroundStation, tap: CommandTap, rtl: int,
+                               timeout_s: float, phase: Any) -> None:  # fmt: skip
+    """The GCS switches to RTL: the executor fails safe as ``pilot`` and sends nothing more
+    over the next three autopilot HEARTBEATs, which stay in RTL (it does not fight back)."""
+    await asyncio.to_thread(gcs.set_mode, rtl)
+    first_rtl = len(gcs.modes_seen) - 1
+    await async_wait_for(lambda: runner.state.phase is Phase.FAILSAFE, timeout_s, phase)
+    t_back = time.monotonic()
+    assert runner.state.failsafe_kind == "pilot", phase()
+    assert "RTL" in runner.state.failsafe_reason
+    await async_wait_for(lambda: len(gcs.modes_seen) >= first_rtl + 4, timeout_s,
+                         "3 more HEARTBEATs")  # fmt: skip
+    after = [s for s in tap.commanding() if s.phase == Phase.FAILSAFE.name]
+    assert after == [], after  # not one setpoint or mode command after it
+    assert tap.commanding(t_back) == []
+    modes_since = gcs.modes_seen[first_rtl:]
+    assert set(modes_since) == {rtl}, modes_since  # it does not fight the pilot

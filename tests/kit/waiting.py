@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import asyncio
 import time
-from collections.abc import Callable, Generator
-from typing import Any
+from collections.abc import AsyncIterator, Callable, Generator
+from typing import Any, TypeVar
+
+T = TypeVar("T")
 
 # what was awaited: a phrase, or a function that describes the state at the timeout
 What = str | Callable[[], str]
@@ -84,3 +86,16 @@ async def async_wait_for(
             await asyncio.sleep(poll_s)
     except StopIteration as done:
         return done.value
+
+
+async def first(stream: AsyncIterator[T], cond: Callable[[T], bool], timeout_s: float) -> T:
+    """The first item of an async stream (a MAVSDK subscription) for which ``cond`` holds;
+    TimeoutError after ``timeout_s``, AssertionError if the stream ends first."""
+
+    async def scan() -> T:
+        async for item in stream:
+            if cond(item):
+                return item
+        raise AssertionError("stream ended")
+
+    return await asyncio.wait_for(scan(), timeout_s)

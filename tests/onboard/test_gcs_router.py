@@ -37,6 +37,8 @@ from tests.kit.mavlink_router import (
     GroundStation,
     Heard,
     Router,
+    check_rtl_hands_back,
+    check_undisturbed,
     router_missing,
     start_executor,
     tlog_heartbeats,
@@ -141,31 +143,10 @@ def test_beside_a_gcs_behind_a_router(
                 # the executor asks for its 20 Hz again and flies on
                 await async_wait_for(lambda: runner.stream_requests_sent > asked, 10, phase)
                 await async_wait_for(positions(40), 10, "2 s of 20 Hz positions again")
-                assert runner.state.phase is Phase.FOLLOWING, phase()
-                assert runner.state.refusals == 0 and not runner.state.failsafe_kind
-                if kind == "mavproxy":  # MAVProxy sends every ACK to every output
-                    assert store.foreign_acks >= 4, store.foreign_acks
-                else:  # mavlink-router routes an ACK to the endpoint of its target only
-                    assert store.foreign_acks == 0, store.foreign_acks
-                disturbed = tap.commanding(t_gcs)
-                assert len(disturbed) > 20, disturbed  # it kept commanding throughout
-                assert gcs.mode == GUIDED
+                check_undisturbed(runner, gcs, tap, kind, t_gcs, GUIDED, phase)
 
                 # (c) the GCS switches to RTL: the executor hands the aircraft back
-                await asyncio.to_thread(gcs.set_mode, RTL)
-                first_rtl = len(gcs.modes_seen) - 1
-                await async_wait_for(lambda: runner.state.phase is Phase.FAILSAFE, 10, phase)
-                t_back = time.monotonic()
-                assert runner.state.failsafe_kind == "pilot"
-                assert "RTL" in runner.state.failsafe_reason
-                # three more autopilot HEARTBEATs (3 s of its time): still RTL, nothing sent
-                await async_wait_for(lambda: len(gcs.modes_seen) >= first_rtl + 4, 10,
-                                     "3 more HEARTBEATs")  # fmt: skip
-                after = [s for s in tap.commanding() if s.phase == Phase.FAILSAFE.name]
-                assert after == [], after  # not one setpoint or mode command after it
-                assert tap.commanding(t_back) == []
-                modes_since = gcs.modes_seen[first_rtl:]
-                assert set(modes_since) == {RTL}, modes_since  # it does not fight the pilot
+                await check_rtl_hands_back(runner, gcs, tap, RTL, 10, phase)
             finally:
                 stop.set()
                 await running

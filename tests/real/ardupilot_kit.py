@@ -24,6 +24,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from tests.kit.mavlink_udp import udp_messages
 from tests.kit.waiting import wait_for
 
 PLANE_MODES = {"MANUAL": 0, "RTL": 11, "LOITER": 12, "TAKEOFF": 13, "GUIDED": 15}
@@ -100,21 +101,9 @@ class Gcs:
         self.sock.close()
 
     def _read(self) -> None:
-        parser = mavlink.MAVLink(None)
-        parser.robust_parsing = True
-        while not self._stop.is_set():
-            try:
-                data, addr = self.sock.recvfrom(65536)
-            except (TimeoutError, OSError):
-                continue
+        for m, addr in udp_messages(self.sock, self._stop):
             self.peer = addr
-            try:
-                msgs = parser.parse_buffer(data) or []
-            except Exception:  # garbage on a test socket: skip it
-                continue
-            now = time.monotonic()
-            for m in msgs:
-                self._handle(m, now)
+            self._handle(m, time.monotonic())
 
     def _handle(self, m: Any, now: float) -> None:
         t = m.get_type()

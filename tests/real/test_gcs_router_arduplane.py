@@ -41,6 +41,8 @@ from tests.kit.mavlink_router import (
     GroundStation,
     Heard,
     Router,
+    check_rtl_hands_back,
+    check_undisturbed,
     router_missing,
     start_executor,
     tlog_heartbeats,
@@ -171,31 +173,11 @@ def test_arduplane_beside_a_gcs_behind_a_router(
                     mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)  # fmt: skip
                 assert result == mavlink.MAV_RESULT_ACCEPTED
                 await async_wait_for(positions(20), 30, "1 s more of positions")
-                assert runner.state.phase is Phase.FOLLOWING, phase()
-                assert runner.state.refusals == 0 and not runner.state.failsafe_kind
-                if kind == "mavproxy":  # MAVProxy sends every ACK to every output
-                    assert store.foreign_acks >= 4, store.foreign_acks
-                else:  # mavlink-router routes an ACK to the endpoint of its target only
-                    assert store.foreign_acks == 0, store.foreign_acks
                 out["foreign_acks"] = store.foreign_acks
-                disturbed = tap.commanding(t_gcs)
-                assert len(disturbed) > 20, disturbed  # it kept commanding throughout
-                assert gcs.mode == GUIDED
+                check_undisturbed(runner, gcs, tap, kind, t_gcs, GUIDED, phase)
 
                 # (c) the GCS switches to RTL: the executor hands the aircraft back
-                await asyncio.to_thread(gcs.set_mode, RTL)
-                first_rtl = len(gcs.modes_seen) - 1
-                await async_wait_for(lambda: runner.state.phase is Phase.FAILSAFE, 20, phase)
-                t_back = time.monotonic()
-                assert runner.state.failsafe_kind == "pilot", phase()
-                assert "RTL" in runner.state.failsafe_reason
-                await async_wait_for(lambda: len(gcs.modes_seen) >= first_rtl + 4, 20,
-                                     "3 more HEARTBEATs")  # fmt: skip
-                after = [s for s in tap.commanding() if s.phase == Phase.FAILSAFE.name]
-                assert after == [], after  # not one setpoint or mode command after it
-                assert tap.commanding(t_back) == []
-                modes_since = gcs.modes_seen[first_rtl:]
-                assert set(modes_since) == {RTL}, modes_since  # it does not fight the pilot
+                await check_rtl_hands_back(runner, gcs, tap, RTL, 20, phase)
                 out["commands"] = len(tap.commanding())
                 out["params_at_end"] = len(gcs.param_indices)  # of the one burst (+ <= 20)
                 out["heard_direct"] = set(direct.heard)

@@ -9,8 +9,8 @@ from __future__ import annotations
 import asyncio
 import math
 import time
-from collections.abc import AsyncIterator, Awaitable, Callable
-from typing import Any, TypeVar
+from collections.abc import Awaitable, Callable
+from typing import Any
 
 import pytest
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
@@ -24,20 +24,10 @@ from sitl.firmware.flavours import FLAVOURS
 from sitl.mavlink_io import Geodesy
 from sitl.serve_io import BackgroundSitl
 from sitl.udp_io import free_udp_port_base
+from tests.kit.waiting import first
 
 HOME = Geodesy(40.4144, -86.9290, 180.0)
 pytestmark = pytest.mark.timeout(90)
-T = TypeVar("T")
-
-
-async def first(stream: AsyncIterator[T], cond: Callable[[T], bool], timeout_s: float) -> T:
-    async def scan() -> T:
-        async for item in stream:
-            if cond(item):
-                return item
-        raise AssertionError("stream ended")
-
-    return await asyncio.wait_for(scan(), timeout_s)
 
 
 async def retry(action: Callable[[], Awaitable[Any]], timeout_s: float) -> None:
