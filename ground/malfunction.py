@@ -23,6 +23,10 @@ the law explains its motion. Windows where the
 law asks more than an airframe gives (max |u| > ``max_command_mps2``, e.g. right after an
 entry far from v_hat) are not judged, because there a compliant vehicle saturates. The track
 restarts when the vehicle changes link, or its samples have a gap longer than ``max_gap_s``.
+
+:class:`MotionTrack` is the test on one vehicle, written to be read; the monitor runs it on
+every vehicle at once with :class:`ground.monitor.tracks.TrackBank`, which gives the same
+verdicts (tests/ground/test_monitor_tracks.py compares them sample by sample).
 """
 
 from __future__ import annotations

@@ -423,7 +423,7 @@ class GroundStation:
         """The monitor's snapshot and every vehicle's last state, read under one lock
         (read-only copies, for the web map: :mod:`ground.web`)."""
         with self._lock:
-            states = {vid: v.state for vid, v in self.monitor._vehicles.items()}
+            states = self.monitor.states()
             return self.monitor.snapshot(), states
 
     def upcoming_entries(self) -> dict[str, list[tuple[float, tuple[str, ...]]]]:

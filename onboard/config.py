@@ -29,6 +29,12 @@ from protocols.wire.zenoh_config import ZenohSettings
 
 log = logging.getLogger("skylane.onboard")
 
+#: ArduPlane turns toward a GUIDED_CHANGE_HEADING course at ~0.30/s x the course error
+#: (measured on the real ArduPlane SITL: docs/real-autopilots.md, sitl/core.py
+#: ARDUPLANE_RESPONSE), so its course target lies turn_rate / 0.30 ahead
+#: (onboard.guidance.GuidanceConfig.course_lead_s)
+ARDUPLANE_COURSE_LEAD_S = 1.0 / 0.30
+
 
 @dataclass(frozen=True)
 class RunnerConfig:
@@ -116,6 +122,7 @@ def executor_config(
     )
     guidance = GuidanceConfig(
         lead_s=cfg.lead_s,
+        course_lead_s=ARDUPLANE_COURSE_LEAD_S if kind is AutopilotKind.ARDUPLANE else None,
         fixed_wing=kind.is_fixed_wing,
         limits=limits if kind.is_fixed_wing else None,
         envelope=env,

@@ -58,6 +58,7 @@ from onboard.types import (
 from protocols.control.potentials import wall_distances_m
 from protocols.document.geometry import in_junction, inside_tube
 from protocols.document.link import Link
+from protocols.wire.mavlink_ids import Cmd
 
 #: how far the clock may step back between two steps and still be one time line, s
 CLOCK_BACKSTEP_S = 0.1
@@ -96,15 +97,28 @@ def _absorb(
             log.append(LogLine(now_s, "warning", "route change ignored while flying a route"))
     last_refusal = state.last_refusal
     counts: Mapping[int, int] = state.refusals_by_command
-    if inputs.acks:
+    # Once the executor has handed back (EXITED, FAILSAFE) the setpoints still in flight reach
+    # an autopilot that has left GUIDED and are refused (ArduPilot: MAV_RESULT_FAILED outside
+    # GUIDED). That is the hand-back working, not a fault: an info line, no alert, no count.
+    # (A 30-minute lossy demo raised a `command` alert after most exits: the jittered link
+    # delivered the last GUIDED_CHANGE_* after the LOITER request.)
+    # The hand-back's own DO_SET_MODE is still counted and alerted.
+    acks = inputs.acks
+    if state.phase in (Phase.EXITED, Phase.FAILSAFE):
+        late = [a for a in acks if not a.accepted and a.command != Cmd.DO_SET_MODE]
+        for ack in late:
+            log.append(LogLine(ack.t_s, "info", f"command {ack.command} sent before the "
+                               f"hand-back refused with MAV_RESULT {ack.result}"))  # fmt: skip
+        acks = tuple(a for a in acks if a not in late)
+    if acks:
         tally = dict(counts)
-        for ack in inputs.acks:
+        for ack in acks:
             if ack.accepted:
                 tally.pop(ack.command, None)
             else:
                 tally[ack.command] = tally.get(ack.command, 0) + 1
         counts = MappingProxyType(tally)
-    for ack in inputs.acks:
+    for ack in acks:
         if ack.accepted:
             continue
         last_refusal = f"command {ack.command} refused with MAV_RESULT {ack.result}"
@@ -409,8 +423,10 @@ def _law(
     """The entering law or the link's protocol, on own state predicted to ``now_s`` (where
     the neighbours are predicted too), as setpoints."""
     q_now = predict_own(q, p, age_s, config.failsafe.telemetry_timeout_s)
+    gain = link.K_per_s  # the law's velocity gain, for the speed reference (to_guidance)
     if state.phase is Phase.ENTERING:
         u = entering_acceleration(q_now, p, link, config.guidance)
+        gain = config.guidance.enter_gain_per_s
     else:
         q_nb = nb.positions_in_link(
             state.neighbours, q_now, link, now_s, merge_m=config.neighbour_merge_m
@@ -435,6 +451,7 @@ def _law(
         climb_ref_mps=state.climb_ref_mps if fresh else None,
         alt_ref_m=state.alt_ref_m if fresh else None,
         dt_s=max(since_s, 0.0) if fresh and since_s is not None else 0.0,
+        speed_gain_per_s=gain,
     )
 
 

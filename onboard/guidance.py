@@ -21,6 +21,10 @@ from protocols.control.potentials import wall_planes
 from protocols.document.frames import LinkFrame
 from protocols.document.link import FloatArray, Link
 
+#: the course target lies at most this far from the course flown: beyond 180 deg an
+#: autopilot would turn the short way round, the wrong one
+MAX_COURSE_AHEAD_RAD = math.radians(90.0)
+
 
 @dataclass(frozen=True)
 class GuidanceConfig:
@@ -37,6 +41,12 @@ class GuidanceConfig:
     """
 
     lead_s: float = 1.0
+    #: how far ahead the course target lies under the turn rate, s; None: ``lead_s``. A
+    #: course-holding autopilot turns at about its gain x the course error, so the target
+    #: must lie turn_rate / gain ahead for the turn rate to be realised: ArduPlane's course
+    #: loop was measured at 0.30/s (docs/real-autopilots.md), so a target one second ahead
+    #: realised 30 % of the law's turn (onboard/config.py sets it per autopilot)
+    course_lead_s: float | None = None
     fixed_wing: bool = True
     limits: FixedWingLimits | None = None
     envelope: SpeedEnvelope | None = None
@@ -181,6 +191,7 @@ def to_guidance(
     climb_ref_mps: float | None = None,
     alt_ref_m: float | None = None,
     dt_s: float = 0.0,
+    speed_gain_per_s: float = 0.0,
 ) -> Guidance:
     """Express the acceleration ``u_link`` as every setpoint form an adapter may use.
 
@@ -190,7 +201,14 @@ def to_guidance(
     ``v + a lead`` would realise only ``a lead / tau``. Instead the speed target is a reference
     integrated with the commanded acceleration, ``ref += a dt`` (``speed_ref_mps`` from the
     previous step), kept within ``speed_band_mps`` of the measured speed against wind-up, so
-    the speed changes at the protocol's rate whatever the lag.
+    the speed changes at the protocol's rate whatever the lag. The reference integrates the
+    law taken at the reference speed, ``ref += (a - g (ref - v)) dt`` with ``g`` the law's own
+    velocity gain (``speed_gain_per_s``: K, or the entering gain), since both laws are linear
+    in the speed: the reference then flies the double integrator's speed profile and the
+    autopilot lags it without overshoot. Integrating ``a`` of the measured speed alone wound
+    the reference up while the airframe lagged: an entrant at 8.2 m/s found its reference at
+    11.9 m/s by the time it reached v_hat = 10 and overshot to 10.9 m/s against a law asking
+    for -0.09 m/s^2, which the monitor rightly called a malfunction (issue 18).
 
     Fixed-wing height: the same reference, one integration further. The climb target is
     ``climb_ref += u_z dt`` (within ``climb_band_mps`` of the measured climb) and the altitude
@@ -226,10 +244,12 @@ def to_guidance(
         if speed_ref_mps is None:
             ref = v + accel * lead
         else:
-            ref = speed_ref_mps + accel * dt_s
+            ref = speed_ref_mps + (accel - speed_gain_per_s * (speed_ref_mps - v)) * dt_s
             ref = min(max(ref, v - cfg.speed_band_mps), v + cfg.speed_band_mps)
         speed = min(max(ref, lo), hi)
-        theta_cmd = theta + turn_rate * lead
+        course_lead = lead if cfg.course_lead_s is None else cfg.course_lead_s
+        ahead = min(max(turn_rate * course_lead, -MAX_COURSE_AHEAD_RAD), MAX_COURSE_AHEAD_RAD)
+        theta_cmd = theta + ahead
     else:
         speed = math.hypot(float(p_cmd[0]), float(p_cmd[1]))
         theta_cmd = math.atan2(float(p_cmd[1]), float(p_cmd[0]))

@@ -43,11 +43,33 @@ def resolve(host: str) -> str:
     return str(infos[0][4][0])
 
 
+#: datagrams taken in per readiness callback at most (the rest wait for the next one)
+DRAIN_MAX = 256
+
+
 class _Protocol(asyncio.DatagramProtocol):
-    def __init__(self, link: UdpLink) -> None:
+    """One vehicle's socket. asyncio reads one datagram per loop iteration; a SITL loop
+    busy ticking many vehicles then falls behind their executors' commands, so each
+    datagram received also drains what else is queued, up to :data:`DRAIN_MAX` (as the
+    executor's link does, onboard/autopilot/mavlink_io.py)."""
+
+    def __init__(self, link: UdpLink, sock: socket.socket) -> None:
         self.link = link
+        self.sock = sock
 
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        self._take(data, addr)
+        for _ in range(DRAIN_MAX - 1):
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as exc:
+                self.error_received(exc)
+                return
+            self._take(data, addr)
+
+    def _take(self, data: bytes, addr: tuple[str, int]) -> None:
         if self.link.fault_in is not None:
             self.link.through(self.link.fault_in, (data, addr), self.deliver)
         else:
@@ -149,8 +171,19 @@ class UdpLink:
             self.transport = None
 
 
-def _factory(link: UdpLink) -> Callable[[], _Protocol]:
-    return lambda: _Protocol(link)
+def _factory(link: UdpLink, sock: socket.socket) -> Callable[[], _Protocol]:
+    return lambda: _Protocol(link, sock)
+
+
+def _bound(local: tuple[str, int]) -> socket.socket:
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.setblocking(False)
+        sock.bind(local)
+    except OSError:
+        sock.close()
+        raise
+    return sock
 
 
 async def open_links(
@@ -194,9 +227,8 @@ async def open_links(
                 )
                 local = (address, port)
             try:
-                transport, _ = await loop.create_datagram_endpoint(
-                    _factory(link), local_addr=local, family=socket.AF_INET
-                )
+                sock = _bound(local)
+                transport, _ = await loop.create_datagram_endpoint(_factory(link, sock), sock=sock)
             except OSError as exc:
                 raise EndpointError(
                     f"--mavlink {endpoint.url_of(i)}: cannot open: {exc.strerror or exc}"

@@ -34,6 +34,7 @@ COMMANDS: dict[str, str] = {
     "demo": "skylane.commands.demo:demo",
     "protocol": "skylane.commands.protocol:protocol",
     "replay": "skylane.commands.replay:replay",
+    "router": "skylane.commands.router:router",
 }
 
 # name -> the one sentence `skylane --help` shows (without importing the command); a command
@@ -49,6 +50,7 @@ SHORT_HELP: dict[str, str] = {
     "onboard": "Run the executor beside one autopilot (companion computer).",
     "protocol": "Sign protocol documents and verify them as a vehicle would.",
     "replay": "Replay a finished demo run in the web map.",
+    "router": "Run a Zenoh router (zenohd's engine) for a region's ground and aircraft.",
     "sitl": "Run the kinematic SITL that stands in for ArduPilot or PX4.",
 }
 

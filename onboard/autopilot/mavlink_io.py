@@ -18,6 +18,7 @@ import asyncio
 import contextlib
 import logging
 import os
+import socket
 from collections.abc import Callable
 from typing import Any
 
@@ -46,17 +47,57 @@ class MavlinkUnavailable(EndpointError, OSError):
     connection failure it is)."""
 
 
+#: datagrams taken in per readiness callback at most (the rest wait for the next one)
+DRAIN_MAX = 256
+
+
 class _Datagram(asyncio.DatagramProtocol):
-    def __init__(self, owner: MavlinkLink) -> None:
+    """The link's UDP socket. asyncio's datagram transport reads *one* datagram per event
+    loop iteration; a loop busy stepping (a companion computer under load, the demo's host
+    of many executors) then falls behind a 20 Hz stream, and a position that has arrived
+    waits in the socket while a timer step finds the telemetry stale (a 30-minute lossy demo
+    failed safe at 0.52-0.56 s against the 0.5 s limit, issue 18). So each datagram
+    received also drains what else is queued, up to :data:`DRAIN_MAX`."""
+
+    def __init__(self, owner: MavlinkLink, sock: socket.socket) -> None:
         self.owner = owner
+        self.sock = sock
 
     def datagram_received(self, data: bytes, addr: Any) -> None:
+        self._take(data, addr)
+        for _ in range(DRAIN_MAX - 1):
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as exc:  # ICMP port unreachable on udpout: as error_received
+                self.error_received(exc)
+                return
+            self._take(data, addr)
+
+    def _take(self, data: bytes, addr: Any) -> None:
         if self.owner.endpoint.kind == "udpin":
             self.owner.peer = addr
         self.owner.feed(data, datagram=True)
 
     def error_received(self, exc: Exception) -> None:
         log.debug("udp error: %s", exc)
+
+
+def _udp_socket(kind: str, host: str, port: int) -> socket.socket:
+    """A non-blocking UDP socket bound to (udpin) or connected to (udpout) ``host:port``."""
+    family, _, _, _, address = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0]
+    sock = socket.socket(family, socket.SOCK_DGRAM)
+    try:
+        sock.setblocking(False)
+        if kind == "udpin":
+            sock.bind(address)
+        else:
+            sock.connect(address)
+    except OSError:
+        sock.close()
+        raise
+    return sock
 
 
 class MavlinkLink:
@@ -203,13 +244,10 @@ class MavlinkLink:
         loop = asyncio.get_running_loop()
         ep = self.endpoint
         try:
-            if ep.kind == "udpin":
+            if ep.kind in ("udpin", "udpout"):
+                sock = _udp_socket(ep.kind, ep.host, ep.port)
                 self._transport, _ = await loop.create_datagram_endpoint(
-                    lambda: _Datagram(self), local_addr=(ep.host, ep.port)
-                )
-            elif ep.kind == "udpout":
-                self._transport, _ = await loop.create_datagram_endpoint(
-                    lambda: _Datagram(self), remote_addr=(ep.host, ep.port)
+                    lambda: _Datagram(self, sock), sock=sock
                 )
             else:
                 self._fd = _open_serial(ep.device, ep.baud)

@@ -40,10 +40,14 @@ from skylane.commands.options import CommandError, FaultFlags, fault_options
               "given; 0: a free port, printed), as `skylane ground --web` does; the token, "
               "if any, from $SKYLANE_WEB_TOKEN. The run folder keeps the picture for "
               "`skylane replay OUT`.")  # fmt: skip
+@click.option("--router", is_flag=True,
+              help="Run a `skylane router` process as the Zenoh hub that the ground, the "
+              "executors and the rogue dial (as one region of docs/scaling.md); without it "
+              "the ground's session is the hub.")  # fmt: skip
 @click.option("--chaos", "chaos", multiple=True, metavar="PART@T[+DOWN]",
-              help="kill -9 PART (ground, host<i>) at simulated T s and start it again DOWN "
-              "s later (default 5; repeatable): the report says what happened when "
-              "(docs/reliability.md).")  # fmt: skip
+              help="kill -9 PART (ground, host<i>, router with --router) at simulated T s "
+              "and start it again DOWN s later (default 5; repeatable): the report says "
+              "what happened when (docs/reliability.md).")  # fmt: skip
 @fault_options()
 def demo(
     minutes: float,
@@ -60,6 +64,7 @@ def demo(
     faults: FaultFlags,
     web: str | None = None,
     chaos: tuple[str, ...] = (),
+    router: bool = False,
 ) -> None:
     """Fly the paper's experiment: groups of M fixed-wings admitted every T seconds into the
     link, through a ground station, a SITL and one executor per vehicle over Zenoh and
@@ -95,7 +100,8 @@ def demo(
         swap_at_s=swap_at_s,
         faults=fault_config,
         web=None if web is None else _web_address(web),
-        chaos=_chaos_steps(chaos, fast),
+        chaos=_chaos_steps(chaos, fast, router),
+        router=_router(router, fast),
     )
     try:
         report = _run_with_progress(opts, run)
@@ -122,16 +128,25 @@ def demo(
         raise CommandError(f"{len(report['violations'])} C1-C3 violations (see {out}/report.md)")
 
 
-def _chaos_steps(texts: tuple[str, ...], fast: bool) -> tuple[Any, ...]:
+def _chaos_steps(texts: tuple[str, ...], fast: bool, router: bool = False) -> tuple[Any, ...]:
     """``--chaos`` steps, each checked here (one clear line)."""
     from skylane.demo.chaos import parse_step
 
     if texts and fast:
         raise CommandError("--chaos kills processes; --fast runs in one")
     try:
-        return tuple(parse_step(t) for t in texts)
+        steps = tuple(parse_step(t) for t in texts)
     except ValueError as exc:
         raise CommandError(f"--chaos {exc}") from None
+    if not router and any(s.part == "router" for s in steps):
+        raise CommandError("--chaos router@...: there is a router only with --router")
+    return steps
+
+
+def _router(router: bool, fast: bool) -> bool:
+    if router and fast:
+        raise CommandError("--router is a Zenoh process; --fast has no transports")
+    return router
 
 
 def _web_address(text: str) -> str:

@@ -32,17 +32,32 @@ class _Recorded:
 @click.command(context_settings={"help_option_names": ["-h", "--help"]})
 @click.argument("run_dir", metavar="RUN_DIR",
                 type=click.Path(exists=True, file_okay=False, path_type=Path))  # fmt: skip
-@web_options("the recorded run", required=True)
+@web_options("the recorded run", required=False)
+@click.option("--judge", is_flag=True,
+              help="Instead of serving the page: run today's ground monitor over the states the "
+                   "run's ground received (ground-states.jsonl), every vehicle taken as admitted, "
+                   "and print the alerts it raises, one a line, then a count by kind.")  # fmt: skip
 def replay(
-    run_dir: Path, web: WebAddress, web_token: str | None, web_rate_hz: float, tiles: str | None
+    run_dir: Path,
+    web: WebAddress | None,
+    web_token: str | None,
+    web_rate_hz: float,
+    tiles: str | None,
+    judge: bool,
 ) -> None:
     """Replay a finished `skylane demo` run in the web map: RUN_DIR is the demo's --out (or
     its run/ folder), which holds the picture its ground recorded at 5 Hz (web-scene.json,
     web-frames.jsonl). The page has play/pause, a speed choice and a time slider in the
-    run's simulated seconds.
+    run's simulated seconds. With --judge, judge the run's recorded states again instead
+    (for a run recorded before a change of the monitor).
 
     Stop it with Ctrl-C (SIGINT) or SIGTERM.
     """
+    if judge:
+        _judge(run_dir)
+        return
+    if web is None:
+        raise click.UsageError("give --web [HOST:]PORT to serve the run, or --judge")
     from ground.web.recording import load_recording
 
     scene, frames = load_recording(run_dir)
@@ -63,3 +78,13 @@ def replay(
         )
         stop.wait()
     click.echo("skylane replay: stopped", err=True)
+
+
+def _judge(run_dir: Path) -> None:
+    from skylane.demo.rejudge import rejudge
+
+    j = rejudge(run_dir)
+    for a in j.alerts:
+        click.echo(f"{a.t_unix_s:.1f} {a.kind} {a.vehicle} {a.link}: {a.reason}")
+    counts = ", ".join(f"{k} {v}" for k, v in sorted(j.counts().items())) or "none"
+    click.echo(f"skylane replay --judge: {j.states} states over {j.span_s:.0f} s; alerts: {counts}")

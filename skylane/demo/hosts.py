@@ -34,11 +34,10 @@ from onboard.guidance import GuidanceConfig, entering_acceleration, own_in_link
 from onboard.runner import Runner
 from onboard.startup import start
 from onboard.state import Phase
-from onboard.zenoh_io import ZenohIO
+from onboard.zenoh_io import ZenohIO, ZenohNotYetReachable
 from protocols import Link
 from protocols.document.geometry import inside_tube
 from protocols.wire import topics
-from protocols.wire.zenoh_config import ZenohSettings
 from skylane.demo.clock import SharedClock
 from skylane.demo.plan import Plan, VehiclePlan
 
@@ -241,11 +240,11 @@ class Host:
         zio = ZenohIO(
             cfg.network,
             cfg.vehicle,
-            settings=ZenohSettings(connect=cfg.zenoh_connect),
+            settings=self.plan.zenoh_settings(self.run_dir, "executor"),
             clock=self.clock.now_unix_s,
             faults=self.plan.fault_config,
         )
-        runner.zio = await asyncio.to_thread(stack.enter_context, zio)
+        runner.zio = await self._open_zenoh(stack, zio)
         rec.joined_wall_s = time.monotonic()
         runner.cfg = cfg
         runner.zio.watch_links(cfg.route)
@@ -259,6 +258,21 @@ class Host:
         if hasattr(runner.state, "admission_asked_s"):
             runner.state = replace(runner.state, admission_asked_s=self.clock.now_unix_s())
         return runner
+
+    async def _open_zenoh(
+        self, stack: contextlib.AsyncExitStack, zio: ZenohIO, timeout_s: float = 60.0
+    ) -> ZenohIO:
+        """Open the executor's client session, dialling again while its hub is down (a
+        ground or router killed by a chaos step when this executor starts), as
+        ``onboard.startup`` does up to its connect timeout."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                return await asyncio.to_thread(stack.enter_context, zio)
+            except ZenohNotYetReachable:
+                if time.monotonic() > deadline or self.stop.is_set():
+                    raise
+                await asyncio.sleep(0.2)
 
     def _flight_log(self, vehicle: str) -> str:
         """``skylane demo --out DIR`` (run_dir is DIR/run) -> DIR/flightlogs/<vehicle>.jsonl,

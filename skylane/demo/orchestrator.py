@@ -12,7 +12,11 @@ Transports mode (the default) runs, as separate OS processes on this machine:
   its own MAVLink socket, Zenoh session and state machine, several per process
   (:mod:`skylane.demo.hosts`);
 * ``rogue`` (optional): a plain pymavlink script flying one vehicle across the link
-  (:mod:`skylane.demo.rogue_io`).
+  (:mod:`skylane.demo.rogue_io`);
+* ``router`` (``--router``): ``skylane router``, the Zenoh hub that the ground, the
+  executors and the rogue dial (without it the ground's session listens and is the hub),
+  started first on a free port (``tcp/127.0.0.1:0``) and, after a chaos step, again on
+  the port it had.
 
 Each is ``python -m skylane.demo.processes ROLE RUN_DIR ...`` (:mod:`skylane.demo.processes`).
 This process plans the run (:mod:`skylane.demo.plan`) from the options
@@ -39,12 +43,11 @@ from pathlib import Path
 from typing import Any
 
 from ground.zenoh_io import open_session, send_swap
-from protocols.wire.zenoh_config import ZenohSettings
 from sitl.udp_io import free_udp_port_base
-from skylane.demo.chaos import Chaos, ChaosStep
+from skylane.demo.chaos import Chaos, ChaosStep, sessions_back
 from skylane.demo.clock import SharedClock, create
 from skylane.demo.fast import run_fast
-from skylane.demo.plan import Plan, make_plan
+from skylane.demo.plan import Plan, make_plan, write_zenoh_configs
 from skylane.demo.report import write_report
 from skylane.demo.types import ROOT, DemoOptions, Progress, ProgressFn
 
@@ -72,11 +75,15 @@ def build_plan(opts: DemoOptions, mode: str) -> Plan:
         swap_at_s=opts.swap_at_s,
         swap_v_hat_mps=opts.swap_v_hat_mps,
         faults=opts.faults,
+        router=opts.router,
     )
     if mode == "fast":
         return plan
+    # with a router its port comes from the router itself (run_transports: bound on port 0)
     return replace(
-        plan, mavlink_base_port=free_udp_port_base(plan.n_sitl), zenoh_port=_free_tcp_port()
+        plan,
+        mavlink_base_port=free_udp_port_base(plan.n_sitl),
+        zenoh_port=0 if plan.router else _free_tcp_port(),
     )
 
 
@@ -158,14 +165,18 @@ def run_transports(
         if stale.is_file():
             stale.unlink()
     (run_dir / "appear").mkdir(exist_ok=True)
-    plan.write(run_dir / "plan.json")
-    (run_dir / "link.json").write_text(json.dumps(plan.link_doc))
+    write_zenoh_configs(run_dir)
     create(run_dir / "clock.bin")
-    clock = SharedClock(run_dir / "clock.bin", plan.epoch_unix_s, plan.speedup)
     kids = _Children(run_dir)
-    wall0 = time.monotonic()
+    wall0, unix0 = time.monotonic(), time.time()
     swapped: dict[str, Any] | None = None
+    clock: SharedClock | None = None
     try:
+        if plan.router:
+            plan = replace(plan, zenoh_port=_start_router(kids, run_dir))
+        plan.write(run_dir / "plan.json")
+        (run_dir / "link.json").write_text(json.dumps(plan.link_doc))
+        clock = SharedClock(run_dir / "clock.bin", plan.epoch_unix_s, plan.speedup)
         names = plan.process_names()
         kids.start("ground", "ground", str(run_dir), *([web] if web else []))
         for h in range(plan.hosts):
@@ -186,7 +197,9 @@ def run_transports(
 
         def release(name: str) -> None:  # a dead part must not hold the SITL back
             kids.killed.add(name)
-            clock.beat(plan.beat_slot(name), math.inf)
+            if name in names:  # the router beats no slot: the SITL never waits for it
+                assert clock is not None
+                clock.beat(plan.beat_slot(name), math.inf)
 
         def restart(name: str) -> None:
             kids.killed.discard(name)
@@ -200,7 +213,7 @@ def run_transports(
             sim = clock.sim_s()
             monkey.poll(sim, time.monotonic() - wall0)
             if plan.swap is not None and swapped is None and sim >= plan.swap.at_s:
-                swapped = _swap(plan)
+                swapped = _swap(plan, run_dir)
             if progress is not None:
                 st = clock.status()
                 progress(
@@ -217,24 +230,63 @@ def run_transports(
             time.sleep(0.25)
         kids.check()
         startup_s = t_ready - wall0
-        kids.stop([n for n in kids.procs if n != "world"])
+        kids.stop([n for n in kids.procs if n not in ("world", "router")])
+        kids.stop(["router"])  # last: the others' sessions close through it
         kids.check()
     finally:
         kids.close()
-        clock.close()
+        if clock is not None:
+            clock.close()
     results: dict[str, Any] = {"startup_wall_s": startup_s, "swap_reply": swapped}
     if chaos:
         results["chaos"] = monkey.document()
+        if plan.router:
+            results["chaos"]["timeline"] = _with_sessions_back(
+                results["chaos"]["timeline"], run_dir, unix0
+            )
     for name in ["world", "ground"] + [f"host{h}" for h in range(plan.hosts)]:
         path = run_dir / f"{name}.json"
         results[name] = json.loads(path.read_text()) if path.exists() else None
     return results
 
 
-def _swap(plan: Plan) -> dict[str, Any]:
+def _start_router(kids: _Children, run_dir: Path, timeout_s: float = 60.0) -> int:
+    """Start the router on a free port (port 0, bound by Zenoh itself) and return the port
+    it got; a chaos step starts it again on that port."""
+    kids.start("router", "router", str(run_dir), "tcp/127.0.0.1:0")
+    ready = run_dir / "ready.router"
+    deadline = time.monotonic() + timeout_s
+    while not ready.exists():
+        kids.check()
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"the demo's Zenoh router not ready within {timeout_s:g} s")
+        time.sleep(0.05)
+    endpoint = ready.read_text().strip()
+    kids.args["router"] = ("router", str(run_dir), endpoint)
+    return int(endpoint.rsplit(":", 1)[1])
+
+
+def _with_sessions_back(
+    timeline: list[dict[str, Any]], run_dir: Path, unix0: float
+) -> list[dict[str, Any]]:
+    """The chaos timeline with, after each router restart, when its sessions were back
+    (:func:`skylane.demo.chaos.sessions_back`), in simulated-time order."""
+    path = run_dir / "router-events.jsonl"
+    if not path.exists():
+        return timeline
+    events = []
+    for line in path.read_text().splitlines():
+        with contextlib.suppress(ValueError, KeyError, TypeError):
+            e = json.loads(line)
+            wall_s = round(float(e["wall_unix_s"]) - unix0, 3)
+            events.append({**e, "sim_s": e["sim_s"] or 0.0, "wall_s": wall_s})
+    return sorted([*timeline, *sessions_back(events, timeline)], key=lambda c: c["sim_s"])
+
+
+def _swap(plan: Plan, run_dir: Path) -> dict[str, Any]:
     """The operator's swap (what ``skylane ground swap`` sends) to v_hat of the plan."""
     doc = plan.swapped_doc()
     assert doc is not None
-    with open_session(ZenohSettings(connect=(plan.zenoh_endpoint,))) as session:
+    with open_session(plan.zenoh_settings(run_dir, "service")) as session:
         reply = send_swap(session, plan.network, plan.link_id, json.dumps(doc).encode(), 10.0)
     return reply or {"ok": False, "problems": ["no answer from the ground"]}

@@ -26,11 +26,18 @@ import numpy as np
 from protocols import Link, parse_link
 from protocols.document.frames import link_to_geodetic
 from protocols.wire.faults import FaultConfig
+from protocols.wire.zenoh_config import ZenohSettings
 
 SITL_BELOW_LINK_M = 100.0  # SITL home (its flat ground) this far below the link origin
 PARK_SPACING_M = 2500.0  # parked vehicles are further apart than the ADS-B range
 PARK_OFFSET_M = 30_000.0
 ADSB_RANGE_M = 1000.0
+#: how the demo's sessions dial their hub again after it went (a ground or router killed by
+#: a chaos step): Zenoh's default backs off to seconds between attempts (seen by hand: 1, 2,
+#: then 4 s; 4 wall s are 12 simulated s at the default speed-up); here 0.25 s doubling to at
+#: most 1 s. Sessions dial only the hub (no listener, no gossip), so that every message goes
+#: through it, as under an ACL.
+ZENOH_RETRY = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
 #: a small fixed-wing that can fly the paper's whole speed range [5, 25] m/s near |v_hat| = 10
 AIRFRAME_PARAMS = {
     "AIRSPEED_MIN": 6.0,
@@ -96,6 +103,9 @@ class Plan:
     #: fault injection (protocols.wire.faults.FaultConfig fields) on the MAVLink path (the SITL's
     #: UDP edge, both directions) and on the executors' received Zenoh states; None: none
     faults: dict[str, Any] | None = None
+    #: a ``skylane router`` process is the Zenoh hub (``--router``): the ground connects to it
+    #: like the executors; False: the ground's session listens and is the hub
+    router: bool = False
 
     # -- derived --------------------------------------------------------------------------
     @cached_property
@@ -131,7 +141,28 @@ class Plan:
 
     @property
     def zenoh_endpoint(self) -> str:
+        """The hub's endpoint: the router's with ``router``, else the ground's listener."""
         return f"tcp/127.0.0.1:{self.zenoh_port}"
+
+    def zenoh_settings(self, run_dir: Path, role: str) -> ZenohSettings:
+        """A demo session's settings, from ``RUN_DIR/zenoh-<mode>.json5``
+        (:func:`write_zenoh_configs`) for ``role``: ``executor`` (a client of the hub),
+        ``ground`` or ``service`` (a host's admission client, the operator's swap).
+
+        Without a router the ground's session listens on the hub's endpoint and the
+        services are peers of it, as before. With one, every session is a client of the
+        router: two peers that do not listen, connected to one router, do not hear each
+        other through it (measured here with eclipse-zenoh 1.10: neither puts nor queries
+        between two such peers arrived, a client's did), so the ground is a client too.
+        """
+        ep = (self.zenoh_endpoint,)
+        listen = role == "ground" and not self.router
+        mode = "client" if self.router or role == "executor" else "peer"
+        return ZenohSettings(
+            connect=() if listen else ep,
+            listen=ep if listen else (),
+            config_file=str(run_dir / f"zenoh-{mode}.json5"),
+        )
 
     def swapped_doc(self) -> dict[str, Any] | None:
         if self.swap is None:
@@ -186,6 +217,18 @@ class Plan:
         return Plan(**doc)
 
 
+def write_zenoh_configs(run_dir: Path) -> None:
+    """``RUN_DIR/zenoh-client.json5`` and ``zenoh-peer.json5`` (see :data:`ZENOH_RETRY`)."""
+    for mode in ("client", "peer"):
+        doc = {
+            "mode": mode,
+            "connect": {"retry": ZENOH_RETRY},
+            "listen": {"endpoints": []},
+            "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+        }
+        (run_dir / f"zenoh-{mode}.json5").write_text(json.dumps(doc, indent=1))
+
+
 def lanes_m(per_period: int, half_width_m: float = 15.0) -> list[tuple[float, float]]:
     """(y, z) of each member of a group at its appearance, link frame: side by side."""
     if per_period == 1:
@@ -217,6 +260,7 @@ def make_plan(
     first_s: float = 4.0,
     start_lead_s: float = 6.0,
     faults: FaultConfig | None = None,
+    router: bool = False,
 ) -> Plan:
     """The paper's experiment for ``duration_s``: one group of ``per_period`` every
     ``period_s``, the first appearing at ``first_s`` (its slot about approach / |v_hat| later).
@@ -273,4 +317,5 @@ def make_plan(
         hosts=hosts,
         approach_m=approach_m,
         faults=None if faults is None or not faults.active else asdict(faults),
+        router=router,
     )

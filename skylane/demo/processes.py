@@ -2,10 +2,12 @@
 
 Roles: ``world`` (the SITL with the scenario, served over UDP; it owns the shared clock),
 ``ground`` (broadcaster + admission + monitor on Zenoh), ``host`` (executors of one slice
-of the groups), ``rogue`` (the plain script flying the rogue vehicle). Each reads
-``RUN_DIR/plan.json``, writes ``RUN_DIR/ready.<role><index>`` when it is up and its
-results as ``RUN_DIR/<role><index>.json`` when it stops (SIGTERM, SIGINT, or the end of
-the simulated run for ``world``).
+of the groups), ``rogue`` (the plain script flying the rogue vehicle), ``router`` (with
+``--router``: ``skylane router``'s own code, the Zenoh hub). Each reads
+``RUN_DIR/plan.json`` (the router only its endpoint, ``router RUN_DIR ENDPOINT``), writes
+``RUN_DIR/ready.<role><index>`` when it is up and its results as
+``RUN_DIR/<role><index>.json`` when it stops (SIGTERM, SIGINT, or the end of the simulated
+run for ``world``).
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from skylane.demo.clock import SharedClock
 from skylane.demo.plan import Plan
 
 log = logging.getLogger("skylane.demo.orchestrator")
+router_log = logging.getLogger("skylane.router")
 PACE_BUDGET_S = 0.15  # simulated s the SITL may run ahead of the slowest process
 BEAT_WALL_S = 0.005
 
@@ -182,7 +185,6 @@ def ground_main(run_dir: Path, web: str | None = None) -> None:
     from ground.web.picture import StationPicture
     from ground.web.recording import Recorder
     from ground.zenoh_io import GroundNode, open_session
-    from protocols.wire.zenoh_config import ZenohSettings
     from skylane.demo.web import web_for_demo
 
     plan = Plan.read(run_dir / "plan.json")
@@ -238,7 +240,8 @@ def ground_main(run_dir: Path, web: str | None = None) -> None:
         signal.signal(sig, lambda *_: stop.set())
     picture = StationPicture(station)
     with (
-        open_session(ZenohSettings(listen=(plan.zenoh_endpoint,))) as session,
+        # the hub without a router; with one, a client of it like the executors
+        open_session(plan.zenoh_settings(run_dir, "ground")) as session,
         GroundNode(station, session) as node,
         # append: a ground restarted in the run (--chaos) goes on with the same recording
         Recorder(run_dir, picture, plan.epoch_unix_s, append=True) as recorder,
@@ -285,12 +288,11 @@ def ground_main(run_dir: Path, web: str | None = None) -> None:
 # ------------------------------------------------------------------------------- hosts
 def host_main(run_dir: Path, index: int) -> None:
     from ground.zenoh_io import open_session
-    from protocols.wire.zenoh_config import ZenohSettings
     from skylane.demo.hosts import Host
 
     plan = Plan.read(run_dir / "plan.json")
     clock = SharedClock(run_dir / "clock.bin", plan.epoch_unix_s, plan.speedup)
-    with open_session(ZenohSettings(connect=(plan.zenoh_endpoint,))) as session:
+    with open_session(plan.zenoh_settings(run_dir, "service")) as session:
         host = Host(plan, index, clock, session, run_dir)
 
         async def beat() -> None:
@@ -317,6 +319,62 @@ def host_main(run_dir: Path, index: int) -> None:
             _write(run_dir / f"host{index}.json", host.document())
 
 
+# ------------------------------------------------------------------------------ router
+def router_main(run_dir: Path, endpoint: str, bind_timeout_s: float = 10.0) -> None:
+    """``skylane router --listen ENDPOINT`` (its :func:`~skylane.commands.router.serve`):
+    ``ready.router`` holds the endpoint it is bound to (a port 0 resolved), and every
+    session it sees open or close is a line of ``router-events.jsonl`` (simulated time from
+    the shared clock once the world has started it). Started again after a ``kill -9`` on
+    the same port, it retries the bind for ``bind_timeout_s`` if the port is still held."""
+    import os
+
+    from protocols.wire.endpoints import EndpointError
+    from protocols.wire.zenoh_config import ZenohSettings
+    from skylane.commands.router import serve
+
+    clock_path = run_dir / "clock.bin"
+    events = (run_dir / "router-events.jsonl").open("a", buffering=1)
+    lock = threading.Lock()
+    pid = os.getpid()
+    wall0 = time.monotonic()
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    shared: list[SharedClock] = []
+
+    def sim_s() -> float | None:
+        if not shared and (run_dir / "plan.json").exists() and clock_path.exists():
+            plan = Plan.read(run_dir / "plan.json")
+            shared.append(SharedClock(clock_path, plan.epoch_unix_s, plan.speedup))
+        return round(shared[0].sim_s(), 3) if shared else None
+
+    def on_event(line: str) -> None:
+        router_log.warning("%s", line)
+        doc = {"sim_s": sim_s(), "wall_unix_s": round(time.time(), 3), "pid": pid,
+               "event": line}  # fmt: skip
+        with lock:
+            events.write(json.dumps(doc) + "\n")
+
+    def on_ready(info: Any) -> None:
+        router_log.warning("zenoh id %s, listening on %s", info.zid, ", ".join(info.listen))
+        (run_dir / "ready.router.tmp").write_text(info.listen[0])
+        (run_dir / "ready.router.tmp").replace(run_dir / "ready.router")
+
+    deadline = time.monotonic() + bind_timeout_s
+    while True:
+        try:
+            serve(ZenohSettings(listen=(endpoint,)), stop, on_ready=on_ready, on_event=on_event)
+            break
+        except EndpointError as exc:
+            if "in use" not in str(exc) or time.monotonic() > deadline or stop.is_set():
+                raise
+            router_log.warning("%s; trying again", exc)
+            time.sleep(0.2)
+    router_log.warning("stopped after %.1f wall s", time.monotonic() - wall0)
+    with lock:
+        events.close()
+
+
 def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
     role, run_dir = args[0], Path(args[1])
@@ -331,6 +389,8 @@ def main(argv: list[str] | None = None) -> int:
         ground_main(run_dir, args[2] if len(args) > 2 else None)
     elif role == "host":
         host_main(run_dir, int(args[2]))
+    elif role == "router":
+        router_main(run_dir, args[2])
     elif role == "rogue":
         from skylane.demo.rogue_io import rogue_main
 

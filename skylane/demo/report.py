@@ -378,8 +378,8 @@ def markdown(r: dict[str, Any], figures: list[str]) -> str:
         lines += ["Chaos (kill -9 and restart, skylane.demo.chaos): what happened when.", "",
                   "| simulated s | wall s | part | event |", "|---|---|---|---|"]  # fmt: skip
         for c in r["chaos"]:
-            more = ", ".join(f"{k} {v}" for k, v in c.items()
-                             if k not in ("sim_s", "wall_s", "part", "event"))  # fmt: skip
+            shown = ("sim_s", "wall_s", "wall_unix_s", "part", "event")  # in their columns
+            more = ", ".join(f"{k} {v}" for k, v in c.items() if k not in shown)
             lines.append(f"| {c['sim_s']} | {c['wall_s']} | {c['part']} | {c['event']}"
                          f"{' (' + more + ')' if more else ''} |")  # fmt: skip
         lines.append("")

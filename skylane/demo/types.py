@@ -49,6 +49,7 @@ class DemoOptions:
     web: str | None = None  # --web [HOST:]PORT: the ground's page (skylane.demo.web)
     #: kill -9 and restart parts during a run through the transports (skylane.demo.chaos)
     chaos: tuple[ChaosStep, ...] = ()
+    router: bool = False  # --router: a `skylane router` process is the Zenoh hub
 
 
 @dataclass

@@ -53,9 +53,16 @@ def hamiltonian(q: np.ndarray, p: np.ndarray, link: Link) -> float:
 
 
 def fly(
-    link: Link, q0: tuple[float, float, float], speed0: float, duration_s: float
+    link: Link,
+    q0: tuple[float, float, float],
+    speed0: float,
+    duration_s: float,
+    fw: FixedWingParams | None = None,
+    course_lead_s: float | None = None,
 ) -> dict[str, Any]:
-    fw = FixedWingParams()
+    """``fw``: the airframe's response (default FixedWingParams()); ``course_lead_s`` as in
+    GuidanceConfig. Returns q, p (ENU), H and the law's u (ENU, zero without guidance)."""
+    fw = fw if fw is not None else FixedWingParams()
     swarm = Swarm(["fixedwing"], fw=fw)
     swarm.set_state(0, (q0[0], q0[1], q0[2] + HOME_BELOW_ORIGIN_M), (speed0, 0.0, 0.0))
     envelope = SpeedEnvelope(fw.airspeed_min_mps, fw.airspeed_max_mps)
@@ -66,7 +73,8 @@ def fly(
     )  # fmt: skip
     cfg = ExecutorConfig(
         "uav1", link.network, AutopilotKind.ARDUPLANE,
-        guidance=GuidanceConfig(limits=limits, envelope=envelope), route=(link.link_id,),
+        guidance=GuidanceConfig(limits=limits, envelope=envelope, course_lead_s=course_lead_s),
+        route=(link.link_id,),
     )  # fmt: skip
     adapter = Adapter(AutopilotKind.ARDUPLANE, envelope)
     memo = AdapterMemo()
@@ -75,7 +83,7 @@ def fly(
     t0 = 1_765_600_000.0
     offers: tuple[ProtocolOffer, ...] = (ProtocolOffer(t0, "test", link.document),)
     dt = 0.1
-    qs, ps, hs = [], [], []
+    qs, ps, hs, us = [], [], [], []
     for k in range(round(duration_s / dt)):
         now = t0 + k * dt
         pos = np.array(swarm.pos_enu_m[0])
@@ -108,11 +116,13 @@ def fly(
                 elif c.command == Cmd.GUIDED_CHANGE_ALTITUDE:
                     alt_home = c.z - (link.origin.alt_m - HOME_BELOW_ORIGIN_M)
                     swarm.set_fixed_wing(0, alt_m=alt_home, alt_rate_mps=c.param3)
+        a = out.guidance.accel_ned_mps2 if out.guidance is not None else (0.0, 0.0, 0.0)
+        us.append((a[1], a[0], -a[2]))
         qs.append(q)
         ps.append(vel)
         hs.append(hamiltonian(q, vel, link))
         swarm.step(dt)
-    return {"q": np.array(qs), "p": np.array(ps), "H": np.array(hs)}
+    return {"q": np.array(qs), "p": np.array(ps), "H": np.array(hs), "u": np.array(us)}
 
 
 @pytest.mark.timeout(120)

@@ -248,10 +248,11 @@ def test_speed_targets_are_clamped_to_link_and_envelope(make_doc) -> None:  # ty
     out = free.run((100, 0, 0), (14.0, 0, 0))
     assert out.guidance is not None
     assert out.guidance.speed_mps == pytest.approx(14.0 - 0.1 * 4.0, rel=1e-4)
-    # later steps integrate the reference: ref += a dt (a = -K (v - |v_hat|))
+    # later steps integrate the law at the reference: ref += (a - K (ref - v)) dt
+    # (a = -K (v - |v_hat|) = -0.4, ref - v = -0.4)
     out2 = free.run((101, 0, 0), (14.0, 0, 0))
     assert out2.guidance is not None
-    assert out2.guidance.speed_mps == pytest.approx(13.6 - 0.4 * 0.1, rel=1e-4)
+    assert out2.guidance.speed_mps == pytest.approx(13.6 + (-0.4 + 0.1 * 0.4) * 0.1, rel=1e-6)
 
 
 def test_px4_streams_setpoints_before_asking_for_offboard(make_doc) -> None:  # type: ignore[no-untyped-def]

@@ -205,3 +205,39 @@ def test_duplicated_and_overtaken_positions_are_dropped_a_reboot_is_not() -> Non
     for _ in range(2):  # an autopilot that never fills time_boot_ms is not ordered
         feed(position(0, 4.0))
     assert store.position_count == 5
+
+
+def test_positions_queued_while_the_loop_was_busy_are_taken_in_at_once() -> None:
+    """asyncio's datagram transport reads one datagram per loop iteration; a loop busy
+    stepping many executors then fell behind a 20 Hz stream and timer steps found the
+    telemetry stale with positions waiting in the socket (issue 18). Forty positions sent
+    while the loop is blocked are all in the store after the first datagram is handled."""
+    ap = _autopilot()
+    ap_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    ap_sock.bind(("127.0.0.1", 0))
+
+    port = ap_sock.getsockname()[1]
+
+    async def go() -> tuple[int, int]:
+        async with MavlinkLink(parse_endpoint(f"udpout://127.0.0.1:{port}")) as link:
+            link.send_heartbeat()
+            _, addr = ap_sock.recvfrom(4096)  # where the link sends from
+            hb = ap.heartbeat_encode(mavlink.MAV_TYPE_FIXED_WING,
+                                     mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 15, 4)  # fmt: skip
+            ap_sock.sendto(_bytes(ap, hb), addr)
+            for k in range(40):  # the loop is not running: all of them queue in the socket
+                pos = ap.global_position_int_encode(
+                    1_000 + 50 * k, 404237000, -869212000, 230_000, 30_000, 1000, 0, 0, 0
+                )
+                ap_sock.sendto(_bytes(ap, pos), addr)
+            deadline = time.monotonic() + 5
+            while link.store.position_count == 0 and time.monotonic() < deadline:
+                await asyncio.sleep(0)  # one loop iteration at a time
+            first = link.store.position_count
+            return first, link.store.position_count
+
+    try:
+        first, _ = asyncio.run(go())
+    finally:
+        ap_sock.close()
+    assert first == 40

@@ -39,3 +39,23 @@ def test_an_accept_resets_only_its_own_command(make_doc) -> None:  # type: ignor
     for result in (FAILED, FAILED, ACCEPTED, FAILED, FAILED):
         f.run((100, 0, 0), (10, 0, 0), acks=(CommandAck(f.now, SPEED, result),))
     assert f.state.phase is Phase.FOLLOWING and f.state.refusals == 2
+
+
+def test_setpoints_refused_after_the_hand_back_are_no_alert_but_its_mode_command_is(
+    make_doc,
+) -> None:  # type: ignore[no-untyped-def]
+    """In-flight GUIDED_CHANGE_* reach an autopilot that already left GUIDED (a jittered link
+    delivers them after the hand-back's DO_SET_MODE): refused as they should be, an info line,
+    not a `command` alert; a refused DO_SET_MODE after the hand-back still is one."""
+    f = Flight(config(), [make_doc()], "GUIDED")
+    f.run((100, 0, 0), (10, 0, 0))
+    for _ in range(f.cfg.failsafe.max_refusals):
+        f.run((100, 0, 0), (10, 0, 0), acks=(CommandAck(f.now, SPEED, FAILED),))
+    assert f.state.phase is Phase.FAILSAFE
+    late = (CommandAck(f.now, ALTITUDE, FAILED), CommandAck(f.now, HEADING, FAILED))
+    out = f.run((100, 0, 0), (10, 0, 0), acks=late)
+    assert not [a for a in out.alerts if a.kind == "command"]
+    assert [x for x in out.log if x.level == "info" and "before the hand-back" in x.text]
+    assert f.state.refusals_by_command.get(ALTITUDE) is None
+    out = f.run((100, 0, 0), (10, 0, 0), acks=(CommandAck(f.now, 176, FAILED),))
+    assert [a for a in out.alerts if a.kind == "command" and "176" in a.reason]

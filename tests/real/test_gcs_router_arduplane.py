@@ -51,10 +51,12 @@ from tests.kit.waiting import async_wait_for
 
 pytestmark = [pytest.mark.real_autopilot, pytest.mark.timeout(300)]
 RTL, GUIDED, NO_SUCH_MODE = 11, 15, 9
-# the flight through the router: 5x (boot and arming at the suite's 10x). Any lag of the
-# router on a loaded host is multiplied by the speed-up in the plane's time (at 10x, under a
-# load of 26 on 2 cores, the plane once left the tube during the GCS's traffic)
-ROUTER_SPEEDUP = 5.0
+# the flight through the router: 2x (boot and arming at the suite's 10x). Any lag of the
+# router on a loaded host is multiplied by the speed-up in the plane's time: at 10x, under a
+# load of 26 on 2 cores, the plane once left the tube during the GCS's traffic; at 5x, on a
+# CI machine, MAVProxy's pause while relaying the parameter burst left the executor 0.80 s
+# (plane time) without a position, past its 0.5 s stale limit
+ROUTER_SPEEDUP = 2.0
 IGNORE_STREAMRATE = 4  # MAVn_OPTIONS bit 2: this channel ignores REQUEST_DATA_STREAM
 COMPANION = Heard(1, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER, mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
                   mavlink.MAV_AUTOPILOT_INVALID)  # fmt: skip

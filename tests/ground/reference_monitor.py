@@ -1,4 +1,12 @@
-"""The ground monitor: live per-link metrics and the alerts of issue 5 item 3.
+"""The ground monitor as it was before issue 16 item 4: every vehicle in every link's frame.
+
+Kept verbatim (only its imports changed: the types are ground.monitor's) as the reference
+that tests/ground/test_monitor_equivalence.py replays the same states into beside
+ground.monitor.Monitor. Its tick costs O(vehicles x links).
+
+The original module docstring follows.
+
+The ground monitor: live per-link metrics and the alerts of issue 5 item 3.
 
 Arrays in, metrics and alerts out; the clock is the ``now`` passed to every call (ground
 time, for staleness and admission), while the dynamics use each state's own ``t_unix_s``
@@ -27,11 +35,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ground.alerts import Alert, AlertBook
+from ground.malfunction import MotionTrack
+from ground.monitor import LinkMetrics, MonitorConfig, Snapshot, VehicleView
 from protocols import Link
 from protocols.control.apf import acceleration
 from protocols.control.energy import hamiltonian
@@ -39,9 +50,6 @@ from protocols.document.frames import geodetic_to_link, ned_to_link_vectors
 from protocols.document.geometry import inside_tube
 from protocols.document.link import FloatArray
 from protocols.wire.state import VehicleState
-
-from .alerts import Alert, AlertBook
-from .malfunction import MalfunctionCriterion, MotionTrack
 
 Field = Callable[[FloatArray, FloatArray, Link], FloatArray]
 #: Geodesy round trips move numbers by ~1e-9; a vehicle exactly on a bound is not in breach.
@@ -58,57 +66,6 @@ def _hamiltonian(q: FloatArray, p: FloatArray, link: Link) -> float:
     return float(hamiltonian(q, p, link))
 
 
-@dataclass(frozen=True)
-class MonitorConfig:
-    """Thresholds of the monitor (seconds of ground time unless said otherwise)."""
-
-    stale_after_s: float = 0.5
-    forget_after_s: float = 60.0
-    early_entry_tolerance_s: float = 5.0
-    late_entry_tolerance_s: float = 15.0  # a grant not used by slot + this has expired
-    handover_grace_s: float = 5.0
-    clear_after_s: float = 2.0
-    #: the malfunction test's thresholds (vehicle time); its max_gap_s follows stale_after_s
-    malfunction: MalfunctionCriterion = field(default_factory=MalfunctionCriterion)
-
-
-@dataclass(frozen=True)
-class LinkMetrics:
-    """Live figures of one link (NaN where no vehicle, or fewer than two, is inside)."""
-
-    link: str
-    version: int
-    vehicles: tuple[str, ...]
-    min_separation_m: float
-    min_speed_mps: float
-    max_speed_mps: float
-    min_wall_distance_m: float
-    hamiltonian: float
-    d_min_m: float
-    v_min_mps: float
-    v_max_mps: float
-
-
-@dataclass(frozen=True)
-class VehicleView:
-    vehicle: str
-    link: str  # the link it is inside (as the monitor sees it), "" if none
-    claimed_link: str
-    executor_state: str
-    speed_mps: float
-    age_s: float
-    stale: bool
-    authorised: bool
-
-
-@dataclass(frozen=True)
-class Snapshot:
-    t_unix_s: float
-    links: tuple[LinkMetrics, ...]
-    vehicles: tuple[VehicleView, ...]
-    recent_alerts: tuple[Alert, ...]
-
-
 @dataclass
 class _Vehicle:
     state: VehicleState
@@ -120,8 +77,8 @@ class _Vehicle:
     authorised: bool = False
 
 
-class Monitor:
-    """Watches every vehicle of one network.
+class ReferenceMonitor:
+    """Watches every vehicle of one network (the monitor as it was, link by link).
 
     Parameters
     ----------
