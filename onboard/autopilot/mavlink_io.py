@@ -59,12 +59,14 @@ class _Datagram(asyncio.DatagramProtocol):
     failed safe at 0.52-0.56 s against the 0.5 s limit, issue 18). So each datagram
     received also drains what else is queued, up to :data:`DRAIN_MAX`."""
 
-    def __init__(self, owner: MavlinkLink, sock: socket.socket) -> None:
+    def __init__(self, owner: MavlinkLink, sock: socket.socket | None = None) -> None:
         self.owner = owner
-        self.sock = sock
+        self.sock = sock  # None: nothing to drain (bytes handed over without a socket)
 
     def datagram_received(self, data: bytes, addr: Any) -> None:
         self._take(data, addr)
+        if self.sock is None:
+            return
         for _ in range(DRAIN_MAX - 1):
             try:
                 data, addr = self.sock.recvfrom(65535)
