@@ -33,6 +33,16 @@ def paper_link(paper_link_path: Path):  # type: ignore[no-untyped-def]
     return load_link(paper_link_path)
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _session_state_dir(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
+    """The same for the session and module fixtures, which start before any test's own
+    folder: the real copters' ground once resumed a journal left in ~/.local/state by an
+    earlier run, and its routes engaged the copters out of step (CI of stop 23)."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("SKYLANE_STATE_DIR", str(tmp_path_factory.mktemp("session-state")))
+        yield
+
+
 @pytest.fixture(autouse=True)
 def _own_state_dir(
     tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch

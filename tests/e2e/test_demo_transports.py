@@ -18,14 +18,23 @@ from skylane.demo.orchestrator import run
 from skylane.demo.types import DemoOptions
 
 SPEEDUP = 4.0
+SWAP_AT_S = 120.0
 
 
 @pytest.fixture(scope="module")
 def paper_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    """3 simulated minutes, M = 2, T = 20, a rogue crossing the link from 48 s."""
+    """3 simulated minutes, M = 2, T = 20, a rogue crossing the link from 48 s, and the
+    operator's swap to v_hat = [15, 0, 0] at 120 s (one run for both: a second demo of its
+    own cost 42 s of CI)."""
     out = tmp_path_factory.mktemp("demo-paper")
     opts = DemoOptions(
-        minutes=3.0, speedup=SPEEDUP, out=out, per_period=2, period_s=20.0, rogue_at_s=48.0
+        minutes=3.0,
+        speedup=SPEEDUP,
+        out=out,
+        per_period=2,
+        period_s=20.0,
+        rogue_at_s=48.0,
+        swap_at_s=SWAP_AT_S,
     )
     report = run(opts)
     on_disk = json.loads((out / "report.json").read_text())
@@ -34,19 +43,20 @@ def paper_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     return report
 
 
-@pytest.fixture(scope="module")
-def swap_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    """2 simulated minutes with the operator's swap to v_hat = [15, 0, 0] at 30 s."""
-    out = tmp_path_factory.mktemp("demo-swap")
-    opts = DemoOptions(minutes=2.0, speedup=SPEEDUP, out=out, swap_at_s=30.0, plots=False)
-    return run(opts)
+def _entry_times(report: dict[str, Any], until_s: float = float("inf")) -> list[float]:
+    """Simulated times the admitted vehicles crossed the entrance (the world's record)."""
+    world = json.loads((report["_out"] / "run" / "world.json").read_text())
+    rogue = report["rogue"]["vehicle"]
+    return sorted(t for v, t in world["entered"].items() if v != rogue and t < until_s)
 
 
 @pytest.mark.timeout(420)
 def test_the_paper_link_admits_and_keeps_the_bounds(paper_run: dict[str, Any]) -> None:
     r = paper_run
     assert r["mode"] == "transports"
-    assert r["entered"] >= 16, r["entered"]
+    # M = 2 per T = 20 s from the first entry at ~14 s, up to the swap: 6 periods
+    before = _entry_times(r, until_s=SWAP_AT_S)
+    assert len(before) >= 12, before
     assert [v for v in r["violations"]] == []
     assert r["min_separation_m"] >= r["d_min_m"] == 1.5
     assert 5.0 <= r["min_speed_mps"] <= r["max_speed_mps"] <= 25.0
@@ -83,15 +93,20 @@ def test_late_joiners_have_the_protocol_within_1_s(paper_run: dict[str, Any]) ->
 
 
 @pytest.mark.timeout(420)
-def test_a_protocol_swap_is_followed_without_violation(swap_run: dict[str, Any]) -> None:
-    s = swap_run["swap"]
+def test_a_protocol_swap_is_followed_without_violation(paper_run: dict[str, Any]) -> None:
+    s = paper_run["swap"]
+    assert s["at_s"] == SWAP_AT_S
+    # admission goes on under version 2 once the link's energy about the new v_hat (every
+    # vehicle inside 5 m/s slow: H ~ 118 against c* = 8.5, measured) has decayed below c*
+    after = [t for t in _entry_times(paper_run) if t >= SWAP_AT_S]
+    assert len(after) >= 2, after
     assert s["reply"]["ok"] is True and s["reply"]["version"] == 2
     assert s["final_speed_mps"], "no vehicle flew long enough after the swap"
     for vehicle, speed in s["final_speed_mps"].items():
         assert abs(speed - 15.0) <= 0.5, (vehicle, speed)
-    assert [v for v in swap_run["violations"] if v["source"] == "ground monitor"] == []
-    assert swap_run["violations"] == []
-    assert swap_run["max_speed_mps"] <= 25.0
+    assert [v for v in paper_run["violations"] if v["source"] == "ground monitor"] == []
+    assert paper_run["violations"] == []
+    assert paper_run["max_speed_mps"] <= 25.0
 
 
 def test_the_report_has_the_documented_keys(paper_run: dict[str, Any]) -> None:

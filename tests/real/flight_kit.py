@@ -192,7 +192,11 @@ def _fly(
         zport = free_tcp_port()
         ground_cmd = [*SKYLANE, "ground", "--network", str(link_file),
                       "--zenoh-listen", f"tcp/127.0.0.1:{zport}", "--no-view",
-                      "--lambda-trials", "1"]  # fmt: skip
+                      "--lambda-trials", "1",
+                      # a journal of this flight's own: a ground that resumed another run's
+                      # routes engaged v1-v3 as each executor came up, 1.3 s apart, and v3
+                      # flew through v2 (0.04 m, CI of stop 23)
+                      "--journal", str(tmp / "ground.journal")]  # fmt: skip
         if not together:  # the ground routes each vehicle from the start
             routes = tmp / "routes.json"
             routes.write_text(json.dumps({f"v{ap.sysid}": [link.link_id] for ap in aps}))

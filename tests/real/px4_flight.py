@@ -244,9 +244,17 @@ class GcsWatcher:
                 "roll": roll, "hud": hud, "nav": nav, "wind": wind}  # fmt: skip
 
 
+#: the ground and the executors run at this nice level when the test may raise priority
+#: (root, as in CI): on a companion computer the executor has a processor of its own, here it
+#: shares two cores with three PX4s (niced, px4_kit.PX4_NICE) and whatever else runs. At
+#: nice 0 beside a loaded host its steps came up to 4.7 s apart and PX4 left OFFBOARD, and
+#: in one CI run three executors took 41-57 s to print their first line
+EXECUTOR_NICE = int(os.environ.get("SKYLANE_EXECUTOR_NICE", "-5"))
+
+
 def _spawn(argv: list[str], log: Path) -> subprocess.Popen[bytes]:
     with log.open("wb") as f:
-        return subprocess.Popen(
+        proc = subprocess.Popen(
             argv,
             stdin=subprocess.DEVNULL,
             stdout=f,
@@ -255,6 +263,11 @@ def _spawn(argv: list[str], log: Path) -> subprocess.Popen[bytes]:
             cwd=ROOT,
             env={**os.environ, "PYTHONUNBUFFERED": "1"},
         )
+    # at once, from here (a preexec_fn is unsafe beside this process's reader threads): the
+    # child's threads are started later and inherit it
+    with contextlib.suppress(PermissionError, ProcessLookupError):
+        os.setpriority(os.PRIO_PROCESS, proc.pid, EXECUTOR_NICE)
+    return proc
 
 
 @dataclass

@@ -48,14 +48,15 @@ def _fly(f: Flight, n: int, gap_s: float, speed_factor: float) -> list[dict[str,
     params = {"MIS_TAKEOFF_ALT": TAKEOFF_ALT_M, "COM_DISARM_PRFLT": 60.0}
     # one at a time: booting SIH instances side by side starved each other's simulated
     # sensors (MAG / BARO TIMEOUT, "battery unhealthy", a failsafe blind landing; measured)
-    for i, home in enumerate(_homes((o.lat_deg, o.lon_deg, home_alt), n)):
-        f.start_vehicle(i, "sihsim_quadx", home, params, speed_factor=speed_factor)
-        f.watchers[i].take_off(min_rel_alt_m=0.9 * TAKEOFF_ALT_M)
     # every executor first, without a route, then each routed by the ground at its time: an
     # executor started at its hand-over took 1.5-10 s of wall time to come up beside three
     # SIH instances, which stretched the 20 s between entries to 34-56 s of PX4 time, so
-    # that the first quad reached the exit before the last had flown FLY_S (measured)
-    for i in range(n):
+    # that the first quad reached the exit before the last had flown FLY_S (measured). Each
+    # starts as soon as its quad is up, not after all three: three executors started beside
+    # three airborne SIHs took 41-57 s to print their first line in one CI run
+    for i, home in enumerate(_homes((o.lat_deg, o.lon_deg, home_alt), n)):
+        f.start_vehicle(i, "sihsim_quadx", home, params, speed_factor=speed_factor)
+        f.watchers[i].take_off(min_rel_alt_m=0.9 * TAKEOFF_ALT_M)
         f.start_executor(i)
     f.wait_executors_up()
     tracks_done = [False] * n

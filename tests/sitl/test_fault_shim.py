@@ -32,6 +32,10 @@ HOME = Geodesy(40.4144, -86.9290, 180.0)
 SPEEDUP = 5.0
 INTERVAL_S = 0.04  # a multiple of the SITL's 20 ms tick: positions exactly 40 ms apart
 LOSS = 0.2
+# positions recorded and commands sent: enough for the 5-sigma bounds below to tell 20 %
+# loss from none (a lost command costs its 0.2 s timeout: 120 of them took 8.6 s)
+POSITIONS = 500
+COMMANDS = 60
 pytestmark = pytest.mark.timeout(120)
 
 
@@ -87,7 +91,7 @@ def test_loss_duplicates_and_reordering_seen_by_a_client(
     start_ms = first.time_boot_ms + 1000
     arrivals: list[int] = []
     deadline = time.monotonic() + 60.0
-    while len(arrivals) < 800:
+    while len(arrivals) < POSITIONS:
         assert time.monotonic() < deadline, f"only {len(arrivals)} positions within 60 s"
         m = conn.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=1.0)
         if m is not None and m.time_boot_ms >= start_ms:
@@ -106,15 +110,15 @@ def test_loss_duplicates_and_reordering_seen_by_a_client(
     assert inversions > 0  # reordered on the way
 
     # commands through the lossy uplink: an ACK needs both directions to deliver
-    acked = sum(_command_acked(conn, 520, 1, timeout_s=0.2) for _ in range(120))
+    acked = sum(_command_acked(conn, 520, 1, timeout_s=0.2) for _ in range(COMMANDS))
     p_ok = (1 - LOSS) ** 2
-    assert abs(acked - p_ok * 120) <= _bound(120, p_ok)
+    assert abs(acked - p_ok * COMMANDS) <= _bound(COMMANDS, p_ok)
     server.stop()
     assert server.error is None and server.stats is not None
     faults = server.stats.faults
     assert faults is not None
     down, up = faults["from_vehicles"], faults["to_vehicles"]
-    assert down["admitted"] > 800 and up["admitted"] >= 120
+    assert down["admitted"] > POSITIONS and up["admitted"] >= COMMANDS
     for c in (down, up):
         assert abs(c["dropped"] - LOSS * c["admitted"]) <= _bound(int(c["admitted"]), LOSS)
         assert c["delay_max_ms"] <= 100.0 + 200.0  # jitter, plus a held packet's wait
