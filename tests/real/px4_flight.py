@@ -29,6 +29,7 @@ from protocols import load_link
 from protocols.document.frames import geodetic_to_link
 from protocols.document.link import Link
 from protocols.wire.mavlink_ids import Cmd
+from tests.kit.priority import set_session_nice
 from tests.kit.waiting import wait_for
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -248,7 +249,8 @@ class GcsWatcher:
 #: (root, as in CI): on a companion computer the executor has a processor of its own, here it
 #: shares two cores with three PX4s (niced, px4_kit.PX4_NICE) and whatever else runs. At
 #: nice 0 beside a loaded host its steps came up to 4.7 s apart and PX4 left OFFBOARD, and
-#: in one CI run three executors took 41-57 s to print their first line
+#: in one CI run three executors took 41-57 s to print their first line. Each is a session
+#: of its own (start_new_session), so its autogroup is niced (tests/kit/priority.py)
 EXECUTOR_NICE = int(os.environ.get("SKYLANE_EXECUTOR_NICE", "-5"))
 
 
@@ -263,10 +265,8 @@ def _spawn(argv: list[str], log: Path) -> subprocess.Popen[bytes]:
             cwd=ROOT,
             env={**os.environ, "PYTHONUNBUFFERED": "1"},
         )
-    # at once, from here (a preexec_fn is unsafe beside this process's reader threads): the
-    # child's threads are started later and inherit it
-    with contextlib.suppress(PermissionError, ProcessLookupError):
-        os.setpriority(os.PRIO_PROCESS, proc.pid, EXECUTOR_NICE)
+    # from here, at once (a preexec_fn is unsafe beside this process's reader threads)
+    set_session_nice(proc.pid, EXECUTOR_NICE)
     return proc
 
 

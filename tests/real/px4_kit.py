@@ -21,6 +21,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+from tests.kit.priority import set_session_nice
 from tests.kit.waiting import wait_for
 
 API_PORT_BASE = 14540
@@ -31,7 +32,9 @@ SPEED_FACTOR = 10.0
 #: thread, so three instances at nice 0 starved each single-threaded Python executor (and
 #: this test's reader) for seconds (their UDP sockets queued 100 kB-6 MB, HEARTBEATs were
 #: dropped, setpoints stopped; measured). Niced, a starved PX4 simply runs slower, which its
-#: executor follows on the autopilot's clock (--clock autopilot).
+#: executor follows on the autopilot's clock (--clock autopilot). Until the CI of stop 23 only
+#: the threads were niced, which ranks them within PX4's own session alone: with autogroups on
+#: (tests/kit/priority.py) each PX4 still took a full session's share of the CPU.
 PX4_NICE = int(os.environ.get("SKYLANE_PX4_NICE", "10"))
 LOCK_PATH = Path("/tmp/skylane-px4-ports.lock")
 #: set on every instance: no ulog (the logger and its file writer took 11 % of a core per
@@ -163,6 +166,7 @@ def start_px4(
         start_new_session=True,
         preexec_fn=lambda: os.nice(PX4_NICE) and None,
     )
+    set_session_nice(proc.pid, PX4_NICE)  # its session's share too (tests/kit/priority.py)
     log.close()
     return Px4Process(instance, model, proc, work)
 
