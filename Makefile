@@ -52,9 +52,9 @@ clean:
 	rm -rf $(VENV) build dist *.egg-info .pytest_cache .mypy_cache .ruff_cache
 
 # the real ArduPilot / PX4 SITL flights only (skipped without the firmware folder; make test
-# runs them too)
+# runs them too), with the heavy ones make test leaves out (three PX4s at once)
 test-real: $(STAMP)
-	$(BIN)/python -m pytest -q -m real_autopilot tests/real --durations=0
+	SKYLANE_REAL_HEAVY=1 $(BIN)/python -m pytest -q -m real_autopilot tests/real --durations=0
 
 # the wheel and the sdist (dist/), as a user or a companion computer installs them
 dist: $(STAMP)

@@ -14,6 +14,11 @@ event is admitted only if
   ``M κ + M(M-1) γ`` stays at or below c* at the event; if not, the event is **delayed** to
   the first time at which it does (``t >= t_prev + λ h / (c* - E)``).
 
+Adaptive admission (:mod:`ground.adaptive`, off by default) calls :meth:`Admission.adapt`
+before a request: a larger λ than the certified one, a floor under every request's κ, and
+the entry period stretched to the shortest ``T' >= T`` at which Prop. 3 admits the group
+(:func:`protocols.control.observed.stretched_period`), so it never grants more than above.
+
 A request for a place in a full event, or too early after the last one, is delayed to the
 next event time. Pure logic: the clock and the live H are injected.
 """
@@ -30,6 +35,7 @@ import numpy as np
 
 from protocols import Link, Problem, ProtocolRejected
 from protocols.control.entry import group_kappa_gamma, m_max
+from protocols.control.observed import stretched_period
 from protocols.document.link import FloatArray
 from protocols.document.strict_json import decode_json
 
@@ -161,7 +167,10 @@ class Admission:
     ) -> None:
         self.link = link
         self.c_star = float(c_star)
-        self.lambda_s = float(lambda_s)
+        self.lambda_s = self.certified_lambda_s = float(lambda_s)
+        self.kappa_floor = 0.0  # raised by adapt(): the observed entry kappa
+        self.stretch = False  # adapt(): stretch T to what Prop. 3 needs instead of denying
+        self._spacing_s: float | None = None  # this request's stretched period, if any
         self._clock = clock
         self.lead_s = float(lead_s)
         self.max_delay_s = (
@@ -173,7 +182,16 @@ class Admission:
 
     @property
     def period_s(self) -> float:
-        return float(self.link.entry_period_s)
+        """T, s (during an adaptive request: its stretched period)."""
+        return self._spacing_s if self._spacing_s is not None else float(self.link.entry_period_s)
+
+    def adapt(self, *, lambda_s: float, kappa_floor: float) -> None:
+        """Judge from now on with ``max(certified λ, lambda_s)``, every request's κ at least
+        ``kappa_floor``, and the entry period stretched as Prop. 3 needs
+        (:mod:`ground.adaptive`); never more permissive than the certified numbers."""
+        self.lambda_s = max(self.certified_lambda_s, float(lambda_s))
+        self.kappa_floor = max(0.0, float(kappa_floor))
+        self.stretch = True
 
     @property
     def per_period(self) -> int:
@@ -219,6 +237,7 @@ class Admission:
     ) -> tuple[float, float, float]:
         qa, pa = np.asarray(q, dtype=np.float64), np.asarray(p, dtype=np.float64)
         kappa, gamma = self._kappa_gamma(qa, pa, self.link)
+        kappa = max(kappa, self.kappa_floor)
         m = len(qa)
         return kappa, gamma, m * kappa + m * (m - 1) * gamma
 
@@ -245,6 +264,7 @@ class Admission:
     def request(self, req: EntryRequest, h_live: float) -> Decision:
         """Decide on ``req`` given the link's live Hamiltonian ``h_live``; may book a slot."""
         now = self._clock()
+        self._spacing_s = None
         lid = self.link.link_id
         vehicles = tuple(req.vehicles)
         previous = self._granted.get(vehicles[0])
@@ -261,7 +281,7 @@ class Admission:
                 lid,
                 vehicles,
             )
-        if self.lambda_s >= self.period_s:
+        if self.lambda_s >= self.period_s and not self.stretch:
             return Decision(
                 False,
                 math.nan,
@@ -272,6 +292,15 @@ class Admission:
                 c_star=self.c_star,
             )
         kappa, gamma, energy = self._energy(list(req.q_m), list(req.p_mps))
+        stretched = ""
+        if self.stretch:
+            t_need = stretched_period(m, kappa, gamma, self.c_star, self.lambda_s, self.period_s)
+            if math.isfinite(t_need) and t_need > self.period_s:
+                self._spacing_s = t_need
+                stretched = (
+                    f"adaptive: lambda {self.lambda_s:.3g} s, kappa >= {self.kappa_floor:.3g}: "
+                    f"period {t_need:.3g} s; "
+                )
         allowed = self._m_max(kappa, gamma)
         if allowed < m:
             return Decision(
@@ -297,6 +326,11 @@ class Admission:
             k2, g2, e2 = self._energy(e.q_m + list(req.q_m), e.p_mps + list(req.p_mps))
             if self._m_max(k2, g2) < len(e.vehicles) + m:
                 continue
+            gap = e.t_unix_s - (self._events[i - 1].t_unix_s if i else -math.inf)
+            if self.stretch and gap < stretched_period(
+                len(e.vehicles) + m, k2, g2, self.c_star, self.lambda_s, self.link.entry_period_s
+            ):
+                continue  # the bigger group needs a longer period after the event before
             trial = [*self._events[:i], _Event(e.t_unix_s, energy=e2), *self._events[i + 1 :]]
             future = [x for x in trial if x.t_unix_s > now]
             ok, _ = self._chain_ok(future, now, h_now)
@@ -304,7 +338,7 @@ class Admission:
                 what = "joins the entry event"
                 if e.t_unix_s > t0:
                     what = f"delayed {e.t_unix_s - t0:.3g} s: {what}"
-                return self._book(e, req, k2, g2, e2, now, h_now, what)
+                return self._book(e, req, k2, g2, e2, now, h_now, stretched + what)
         # 2. a new event after the last one, delayed until the live H has room for it.
         last = max((e.t_unix_s for e in self._events), default=-math.inf)
         t_new = max(t0, last + self.period_s)
@@ -349,7 +383,7 @@ class Admission:
             energy,
             now,
             h_now,
-            f"delayed {t_new - t0:.3g} s: {why}" if why else "new entry event",
+            stretched + (f"delayed {t_new - t0:.3g} s: {why}" if why else "new entry event"),
         )
 
     def _book(

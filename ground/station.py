@@ -11,6 +11,7 @@ import json
 import logging
 import threading
 from collections.abc import Callable, Mapping, Sequence
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -23,6 +24,7 @@ from protocols.wire import topics
 from protocols.wire.signing import Signer
 from protocols.wire.state import VehicleState, decode
 
+from .adaptive import ADMISSION_MODES, AdaptiveConfig, Estimate, LinkObserver
 from .admission import Admission, Decision, EntryRequest, parse_request
 from .alerts import Alert
 from .broadcaster import Broadcaster, Publication, content_digest
@@ -74,6 +76,9 @@ class GroundStation:
         events already is resumed from (:mod:`ground.journal.recovery`).
     start_doc : mapping, optional
         More for the ``ground_start`` event (the command's pid, the journal path...).
+    admission : "fixed" or "adaptive"
+        ``adaptive``: each link's admission also judges by the λ and κ its traffic shows
+        (:mod:`ground.adaptive`; ``adaptive_config`` its window and percentile).
     """
 
     def __init__(
@@ -89,8 +94,15 @@ class GroundStation:
         signer: Signer | None = None,
         journal: Recorder | None = None,
         start_doc: Mapping[str, Any] | None = None,
+        admission: str = "fixed",
+        adaptive_config: AdaptiveConfig | None = None,
     ) -> None:
+        if admission not in ADMISSION_MODES:
+            raise ValueError(f"admission must be one of {ADMISSION_MODES}, got {admission!r}")
         self._lock = threading.RLock()
+        self.adaptive = admission == "adaptive"
+        self._adaptive_config = adaptive_config
+        self.observers: dict[str, LinkObserver] = {}
         self._clock = clock
         self._lambda_for = lambda_for
         self._c_star_for = c_star_for
@@ -236,6 +248,14 @@ class GroundStation:
         if adm is not None:  # keep the slots already granted
             new.adopt_bookings(adm)
         self.admissions[link.link_id] = new
+        if self.adaptive:
+            obs = self.observers.get(link.link_id)
+            if obs is None:
+                self.observers[link.link_id] = LinkObserver(
+                    link, c_star=c_star, lambda_s=lam, config=self._adaptive_config
+                )
+            else:
+                obs.set_link(link, c_star=c_star, lambda_s=lam)
 
     # -- broadcast ----------------------------------------------------------------------
 
@@ -298,6 +318,7 @@ class GroundStation:
             for lid in list(self.admissions):
                 if lid not in links:
                     del self.admissions[lid]
+                    self.observers.pop(lid, None)
             for lid in changed:
                 self._install_admission(links[lid])
                 self._record_protocol(lid, "reload")
@@ -370,7 +391,12 @@ class GroundStation:
                 ):
                     decision = standing  # already inside on it: a restarted executor asks
                 else:
+                    observer = self.observers.get(link_id)
+                    if observer is not None:
+                        observer.adapt(adm, self._clock())
                     decision = adm.request(req, self.monitor.hamiltonian(link_id))
+                    if observer is not None and decision.granted:
+                        observer.granted(req.vehicles, req.q_m, req.p_mps)
             self._record(
                 ev.ADMISSION_DECISION,
                 vehicle=(decision.vehicles or ("",))[0],
@@ -403,7 +429,12 @@ class GroundStation:
     def tick(self) -> list[Publication]:
         """Run the monitor now; the alert publications that open episodes."""
         with self._lock:
-            alerts = self.monitor.tick(self._clock())
+            now = self._clock()
+            alerts = self.monitor.tick(now)
+            for lid, obs in self.observers.items():
+                m = self.monitor.metrics(lid)
+                state_of = partial(self.monitor.state_in, link_id=lid)
+                obs.observe(now, m.hamiltonian, m.vehicles, state_of)
             for a in alerts:
                 self._record(ev.ALERT, vehicle=a.vehicle, link=a.link,
                              doc=a.to_document(self.name))  # fmt: skip
@@ -414,6 +445,12 @@ class GroundStation:
         return [
             (topics.alert_key(self.name, a.kind, a.vehicle), a.to_json(self.name)) for a in alerts
         ]
+
+    def estimates(self) -> dict[str, Estimate]:
+        """Per link, what adaptive admission reads from the traffic now (empty when fixed)."""
+        with self._lock:
+            now = self._clock()
+            return {lid: obs.estimate(now) for lid, obs in self.observers.items()}
 
     def snapshot(self) -> Snapshot:
         with self._lock:

@@ -13,6 +13,8 @@ Keys (design.md section 4, plus the operator's channel under ``ground/``):
 * ``skylane/<net>/ground/swap/<link>`` - queryable; payload a link document, reply
   ``{"ok": true, "version": n}`` or ``{"ok": false, "problems": [...]}``.
 * ``skylane/<net>/ground/route/<vehicle>`` - queryable; payload ``{"links": [...]}``.
+* ``skylane/<net>/link/<id>/certificate`` - with ``--certificate``: put after each protocol
+  and queryable, the ``skylane.certificate-ref/1`` of :mod:`ground.certificates`.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ from protocols.wire.endpoints import EndpointError
 from protocols.wire.zenoh_config import ZenohSettings, build_config, zenoh_reason
 
 from .broadcaster import Publication
+from .certificates import Certificates
 from .station import GroundStation
 
 log = logging.getLogger(__name__)
@@ -65,9 +68,15 @@ class GroundNode:
     protocols and routes; leaving undeclares them (the session stays the caller's).
     """
 
-    def __init__(self, station: GroundStation, session: zenoh.Session) -> None:
+    def __init__(
+        self,
+        station: GroundStation,
+        session: zenoh.Session,
+        certificates: Certificates | None = None,
+    ) -> None:
         self.station = station
         self.session = session
+        self.certificates = certificates
         self._entities: list[Any] = []
 
     def __enter__(self) -> GroundNode:
@@ -84,6 +93,10 @@ class GroundNode:
             # come back, and then ask for protocols and routes again
             s.liveliness().declare_token(topics.GROUND_ALIVE.key(net)),
         ]
+        if self.certificates is not None:
+            self._entities.append(
+                s.declare_queryable(topics.certificates_selector(net), self._on_certificate_query)
+            )
         self.publish(self.station.protocol_publications())
         self.publish(self.station.route_publications())
         return self
@@ -95,6 +108,8 @@ class GroundNode:
         self._entities = []
 
     def publish(self, publications: Sequence[Publication]) -> None:
+        if self.certificates is not None:  # each protocol's certificate reference after it
+            publications = [*publications, *self.certificates.follow(publications)]
         for key, payload in publications:
             self.session.put(key, payload, encoding="application/json")
 
@@ -133,6 +148,13 @@ class GroundNode:
             "a protocol query",
             lambda: self._reply_matching(query, self.station.protocol_publications()),
         )
+
+    def _on_certificate_query(self, query: zenoh.Query) -> None:
+        certificates = self.certificates
+        if certificates is not None:
+            self._guard(
+                "a certificate query", lambda: self._reply_matching(query, certificates.current())
+            )
 
     def _on_route_query(self, query: zenoh.Query) -> None:
         self._guard(

@@ -3,6 +3,7 @@
 Keys (design.md §4), with ``<net>`` the network and ``<id>`` this vehicle::
 
     skylane/<net>/link/<link>/protocol      subscribed per route link, and ``get`` at start
+    skylane/<net>/link/<link>/certificate   the same; the certificate hash is logged
     skylane/<net>/route/<id>                subscribed and ``get`` at start
     skylane/<net>/vehicle/*/state           neighbours in (protocols.wire.state), own state out
     skylane/<net>/alert/<kind>/<id>         alerts out (JSON)
@@ -35,6 +36,7 @@ from onboard.protocol_cache import offer_from_bytes
 from onboard.types import AdmissionRequest, Alert, NeighbourObservation, ProtocolOffer
 from protocols.errors import ProtocolRejected, UserError
 from protocols.wire import topics
+from protocols.wire.certificate import parse_certificate_ref
 from protocols.wire.faults import FaultConfig, FaultCounters, FaultModel
 from protocols.wire.state import VehicleState, decode
 from protocols.wire.zenoh_config import (
@@ -148,6 +150,8 @@ class ZenohIO:
         self._entities: list[Any] = []
         self._watched: set[str] = set()
         self._state_pub: Any = None
+        #: link id -> the last skylane.certificate-ref/1 the ground published for it
+        self.certificates: dict[str, dict[str, Any]] = {}
 
     @property
     def connect_endpoints(self) -> list[str]:
@@ -201,6 +205,9 @@ class ZenohIO:
             key = topics.protocol_key(self.network, link_id)
             self._entities.append(self._session.declare_subscriber(key, self._on_protocol))
             self._session.get(key, self._on_reply_protocol, timeout=5.0)
+            cert_key = topics.certificate_key(self.network, link_id)
+            self._entities.append(self._session.declare_subscriber(cert_key, self._on_certificate))
+            self._session.get(cert_key, self._on_reply_certificate, timeout=5.0)
 
     # ------------------------------------------------------------------ callbacks (zenoh threads)
 
@@ -252,6 +259,28 @@ class ZenohIO:
     def _on_reply_protocol(self, reply: Any) -> None:
         if reply.ok is not None:
             self._on_protocol(reply.ok)
+
+    def _on_certificate(self, sample: Any) -> None:
+        """The certificate a link's protocol was analysed in: logged (docs/certificate.md)."""
+        ref = parse_certificate_ref(sample.payload.to_bytes(), self.network)
+        if isinstance(ref, str):
+            log.warning("%s: certificate reference on %s refused: %s", self.vehicle,
+                        sample.key_expr, ref)  # fmt: skip
+            return
+        with self._inbox.lock:
+            if self.certificates.get(ref["link"]) == ref:
+                return
+            self.certificates[ref["link"]] = ref
+        log.info(
+            "%s: %s v%d (protocol sha256 %s) flown under certificate %s",
+            self.vehicle, ref["link"], ref["version"], ref["protocol_sha256"],
+            "none" if ref["certificate_sha256"] is None
+            else f"{ref['certificate']} sha256 {ref['certificate_sha256']}",
+        )  # fmt: skip
+
+    def _on_reply_certificate(self, reply: Any) -> None:
+        if reply.ok is not None:
+            self._on_certificate(reply.ok)
 
     def _on_route(self, sample: Any) -> None:
         route = parse_route(sample.payload.to_bytes(), self.network, self.vehicle)

@@ -18,6 +18,7 @@ from sitl.firmware.flavours import Flavour
 from sitl.mavlink_io import Geodesy
 from sitl.models import FixedWingParams, MulticopterParams
 from sitl.sensors import SensorConfig
+from sitl.wind import Gusts
 
 #: sensing switched off (the default of every vehicle; ``--adsb``/``--obstacles`` turn it on)
 ADSB_OFF = SensorConfig(enabled=False)
@@ -74,5 +75,7 @@ class SitlConfig:
     fw: FixedWingParams | None = None
     mc: MulticopterParams | None = None
     faults: FaultConfig | None = None  # injected on the UDP edge by sitl.serve_io
+    # a time-varying wind (sitl.wind), set before every physics step; None: the steady one
+    wind: Gusts | None = None
     # MAVLink 2 signing key (32 bytes) of every vehicle; None: unsigned until SETUP_SIGNING
     mavlink_key: bytes | None = None

@@ -207,6 +207,8 @@ class Sitl:
                 replies = ap.tick(now)
                 if replies:
                     self._replies(i, replies, now)
+        if self.config.wind is not None:
+            self.swarm.set_wind(self.config.wind.at(now))
         self.swarm.step(self.config.tick_s)
         now = self.stepper.advance()
         self.telemetry.begin_tick(now)

@@ -215,6 +215,35 @@ def estimate_lambda(
     -------
     LambdaEstimate
     """
+    trial = seeded_trials(link, trials, seed, group_sizes, horizon_s)
+    law = GroupLaw(link, trial.active)
+    t_s, hs = simulate_groups(trial.q0, trial.p0, law, dt_s=dt_s, horizon_s=trial.horizon_s)
+    return estimate_of(t_s, hs, trial, dt_s=dt_s, seed=seed)
+
+
+@dataclass(frozen=True)
+class SeededTrials:
+    """The initial groups of :func:`estimate_lambda` (and of any other loop flown over the
+    same trials: skylane.analysis.trials), with the horizon and c* they were drawn for."""
+
+    q0: FloatArray
+    p0: FloatArray
+    active: npt.NDArray[np.bool_]
+    horizon_s: float
+    c_star: float
+    group_sizes: tuple[int, ...]
+    trials: int
+
+
+def seeded_trials(
+    link: Link,
+    trials: int,
+    seed: int,
+    group_sizes: tuple[int, ...] = DEFAULT_GROUP_SIZES,
+    horizon_s: float | None = None,
+) -> SeededTrials:
+    """``trials`` seeded groups (sizes cycled over ``group_sizes``) in the set A with
+    H(t0) <= c*; the horizon defaults to 6 / K. Raises ValueError for no trial or c* <= 0."""
     if trials < 1 or not group_sizes or min(group_sizes) < 1:
         raise ValueError("need trials >= 1 and group sizes >= 1")
     horizon = 6.0 / link.K_per_s if horizon_s is None else float(horizon_s)
@@ -224,16 +253,22 @@ def estimate_lambda(
     rng = np.random.default_rng(seed)
     sizes = [group_sizes[k % len(group_sizes)] for k in range(trials)]
     q0, p0, active = initial_groups(link, sizes, c_star, rng)
-    t_s, hs = simulate_groups(q0, p0, GroupLaw(link, active), dt_s=dt_s, horizon_s=horizon)
+    return SeededTrials(q0, p0, active, horizon, c_star, tuple(group_sizes), trials)
+
+
+def estimate_of(
+    t_s: FloatArray, hs: FloatArray, trial: SeededTrials, *, dt_s: float, seed: int
+) -> LambdaEstimate:
+    """The estimate from the trials' energies ``hs`` (steps x trials) at times ``t_s``."""
     lam, arg = lambda_of_trajectories(t_s, hs)
     return LambdaEstimate(
         max_s=float(lam.max()),
         p90_s=float(np.percentile(lam, 90)),
         median_s=float(np.median(lam)),
-        trials=trials,
-        horizon_s=horizon,
+        trials=trial.trials,
+        horizon_s=trial.horizon_s,
         dt_s=dt_s,
-        group_sizes=tuple(group_sizes),
+        group_sizes=trial.group_sizes,
         seed=seed,
         min_s=float(lam.min()),
         at_horizon=int(np.count_nonzero(arg == len(t_s) - 1)),

@@ -44,6 +44,9 @@ class Topic:
 
 #: ``skylane/<net>/link/<link>/protocol``: a link's protocol document (put and get)
 PROTOCOL = Topic("link/{}/protocol")
+#: ``skylane/<net>/link/<link>/certificate``: the certificate the protocol was analysed in
+#: (a ``skylane.certificate-ref/1`` object, protocols/wire/certificate.py; put and get)
+CERTIFICATE = Topic("link/{}/certificate")
 #: ``skylane/<net>/route/<vehicle>``: the operator's link sequence for a vehicle
 ROUTE = Topic("route/{}")
 #: ``skylane/<net>/vehicle/<vehicle>/state``: a vehicle's published state
@@ -65,6 +68,7 @@ ROUTE_COMMAND = Topic("ground/route/{}")
 GROUND_ALIVE = Topic("ground/alive")
 
 protocol_key, protocols_selector = PROTOCOL.key, PROTOCOL.selector
+certificate_key, certificates_selector = CERTIFICATE.key, CERTIFICATE.selector
 route_key, routes_selector = ROUTE.key, ROUTE.selector
 state_key, states_selector = STATE.key, STATE.selector
 admission_key, admissions_selector = ADMISSION.key, ADMISSION.selector

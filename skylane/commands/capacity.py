@@ -1,4 +1,8 @@
-"""``skylane capacity FILE``: certified (Prop. 3) and empirical (simulated) capacity of a link."""
+"""``skylane capacity FILE``: certified (Prop. 3) and empirical (simulated) capacity of a link.
+
+With ``--airframe NAME`` both are computed under that airframe's fitted closed loop
+(:mod:`skylane.analysis.capacity`) instead of the paper's double integrator.
+"""
 
 from __future__ import annotations
 
@@ -15,6 +19,8 @@ from rich.table import Table
 
 import protocols
 from protocols.document.link import Link
+from skylane.analysis.airframes import DOUBLE_INTEGRATOR, NAMES, airframe
+from skylane.analysis.capacity import AirframeCapacity, airframe_capacity
 from skylane.capacity.study import (
     PAPER_POINT,
     Certified,
@@ -185,11 +191,12 @@ def _print(console: Console, cert: Certified, emp: Empirical, wall_s: float) -> 
     default=2.0,
     help="Bound on |p - v_hat| of entrants (kappa = e^2 / 2).",
 )
-@shown(
+@click.option(
     "--hours",
     type=click.FloatRange(min=0.0, min_open=True),
-    default=1.0,
-    help="Simulated hours per cell.",
+    default=None,
+    help="Simulated hours per cell  [default: 1; 0.1 with --airframe other than the double"
+    " integrator, whose loop steps at the executor's 20 Hz]",
 )
 @shown(
     "--dt-s",
@@ -200,6 +207,9 @@ def _print(console: Console, cert: Certified, emp: Empirical, wall_s: float) -> 
 @shown("--seed", type=int, default=0, help="Seed of the entries.")
 @shown("--workers", type=click.IntRange(min=1), default=2,
        help="Worker processes for the simulation.")  # fmt: skip
+@shown("--airframe", "airframe_name", type=click.Choice(NAMES), default=DOUBLE_INTEGRATOR,
+       help="The closed loop flying the link: the paper's double integrator or a"
+            " fitted autopilot loop (then --dt-s, --workers, --plot are not used).")  # fmt: skip
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
 @path_option("--plot", "plot_path", help="Write a PNG of both curves and the paper's point.")
 def capacity(
@@ -207,10 +217,11 @@ def capacity(
     periods_s: str,
     max_group: int,
     entry_speed_error_mps: float,
-    hours: float,
+    hours: float | None,
     dt_s: float,
     seed: int,
     workers: int,
+    airframe_name: str,
     as_json: bool,
     plot_path: Path | None,
 ) -> None:
@@ -221,12 +232,22 @@ def capacity(
     least r* apart) and the largest M that a simulation of --hours per cell keeps free of
     C1-C3 violations (searched upward in M, cells that cannot beat the best skipped), the
     best safe cells re-run at half the step.
+
+    With --airframe NAME (arduplane, arducopter, px4-multicopter, px4-fixed-wing) the
+    certified M uses that loop's lambda and c* / growth (`link check --airframe`), and the
+    cells are flown by its executor, autopilot and model at 20 Hz (one vectorised batch per
+    search round, no half-step re-run).
     """
     start = time.perf_counter()
     try:
         periods = parse_periods(periods_s)
     except ValueError as exc:
         raise click.BadParameter(str(exc), param_hint="--periods-s") from None
+    if airframe_name != DOUBLE_INTEGRATOR:
+        _airframe_capacity(file, periods, airframe_name, max_group, entry_speed_error_mps,
+                           0.1 if hours is None else hours, seed, as_json, start)  # fmt: skip
+        return
+    hours = 1.0 if hours is None else hours
     bad = [t for t in periods if abs(t / dt_s - round(t / dt_s)) > 1e-6]
     if bad:
         raise click.BadParameter(
@@ -301,6 +322,107 @@ def capacity(
         click.echo(json.dumps(_clean(doc), indent=2, allow_nan=False))
     else:
         _print(Console(), cert, emp, wall_s)
+
+
+def _airframe_capacity(
+    file: Path,
+    periods: list[float],
+    name: str,
+    max_group: int,
+    entry_speed_error_mps: float,
+    hours: float,
+    seed: int,
+    as_json: bool,
+    start: float,
+) -> None:
+    """``capacity --airframe``: certified and empirical capacity under the airframe's loop."""
+    link = _load_link(file)
+    af = airframe(name, link)
+    step = af.control_period_s
+    bad = [t for t in periods if abs(t / step - round(t / step)) > 1e-6]
+    if bad:
+        raise click.BadParameter(
+            f"every period must be a multiple of the executor's step {step:g} s (not {bad[0]:g})",
+            param_hint="--periods-s",
+        )
+    err = Console(stderr=True)
+    res = airframe_capacity(
+        link, af, periods, max_group=max_group, entry_speed_error_mps=entry_speed_error_mps,
+        duration_s=hours * 3600.0, seed=seed,
+        on_round=lambda label: err.print(f"{name}: {label}", highlight=False),
+    )  # fmt: skip
+    wall_s = time.perf_counter() - start
+    if as_json:
+        best = res.empirical_best
+        doc = {
+            "file": str(file),
+            "link": link.link_id,
+            "airframe": name,
+            "options": {"periods_s": periods, "max_group": max_group, "hours": hours,
+                        "entry_speed_error_mps": entry_speed_error_mps, "seed": seed},
+            "lambda_s": res.lam.lam.max_s,
+            "growth": res.lam.growth_max,
+            "c_star": res.c_star,
+            "kappa": res.kappa,
+            "entry_slots": res.slots,
+            "certified_best": res.certified_best,
+            "empirical_best": None if best is None else
+            {"per_hour": best.per_hour, "M": best.m, "T_s": best.period_s},
+            "certified": res.certified,
+            "empirical": res.empirical,
+            "grid": [_stream_json(c) for c in res.cells],
+            "wall_time_s": wall_s,
+        }  # fmt: skip
+        click.echo(json.dumps(_clean(doc), indent=2, allow_nan=False))
+    else:
+        _print_airframe(Console(), res, wall_s)
+
+
+def _stream_json(c: Any) -> dict[str, Any]:
+    v = c.violation
+    return {
+        "m": c.m, "period_s": c.period_s, "safe": c.safe, "per_hour": c.per_hour,
+        "violation": None if v is None else
+        {"constraint": v.constraint, "t_s": v.t_s, "value": v.value, "limit": v.limit},
+        "h_max": c.h_max, "entered": c.entered, "exited": c.exited,
+        "min_separation_m": c.min_separation_m, "min_speed_mps": c.min_speed_mps,
+        "max_speed_mps": c.max_speed_mps, "min_wall_m": c.min_wall_m,
+    }  # fmt: skip
+
+
+def _print_airframe(console: Console, res: AirframeCapacity, wall_s: float) -> None:
+    t = Table(title=f"capacity per entry period, flown by {res.airframe}")
+    for col in ("T (s)", "certified M", "certified /h", "empirical M safe", "empirical /h",
+                "first unsafe M", "note"):  # fmt: skip
+        t.add_column(col, justify="right")
+    for cr, er in zip(res.certified, res.empirical, strict=True):
+        unsafe = er["M_first_unsafe"]
+        why = "pruned" if er["pruned"] else ""
+        if unsafe is not None:
+            cell = next(c for c in res.cells if c.m == unsafe and c.period_s == er["T_s"])
+            v = cell.violation
+            assert v is not None
+            why = f"{v.constraint} at t = {v.t_s:.1f} s ({v.value:.3g} vs {v.limit:g})"
+        first = "-" if unsafe is None else str(unsafe)
+        t.add_row(f"{cr['T_s']:g}", str(cr["M"]), f"{cr['per_hour']:.0f}", str(er["M_safe"]),
+                  f"{er['per_hour_safe']:.0f}", first, why)  # fmt: skip
+    console.print(t)
+    console.print(
+        f"lambda = {res.lam.lam.max_s:.3f} s, H growth = {res.lam.growth_max:.3f},"
+        f" c* = {res.c_star:.4f} (c*/growth = {res.c_star / max(res.lam.growth_max, 1.0):.4f}),"
+        f" kappa = {res.kappa:g}, entry slots at r*: {res.slots}"
+    )
+    cb = res.certified_best
+    console.print(
+        f"certified best: {cb['per_hour']:.0f} sUAS/h (M = {cb['M']}, T = {cb['T_s']:g} s)"
+    )
+    b = res.empirical_best
+    if b is None:
+        console.print("empirical best: no safe cell")
+    else:
+        console.print(f"empirical best (safe): {b.per_hour:.0f} sUAS/h (M = {b.m},"
+                      f" T = {b.period_s:g} s; H peak {b.h_max:.2f})")  # fmt: skip
+    console.print(f"{len(res.cells)} cells simulated; wall time {wall_s:.1f} s")
 
 
 def _clean(obj: Any) -> Any:

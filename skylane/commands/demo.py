@@ -48,6 +48,22 @@ from skylane.commands.options import CommandError, FaultFlags, fault_options
               help="kill -9 PART (ground, host<i>, router with --router) at simulated T s "
               "and start it again DOWN s later (default 5; repeatable): the report says "
               "what happened when (docs/reliability.md).")  # fmt: skip
+@click.option("--wind", "wind", metavar="PEAK[@START-END]", default=None,
+              help="Gusts on the SITL's physics: seeded 1-cosine gusts of up to PEAK m/s "
+              "(random horizontal directions) between START and END simulated s (default "
+              "the whole run), ramping in and out (sitl.wind), e.g. 2@60-300. "
+              "--fast only.")  # fmt: skip
+@click.option("--wind-ramp-s", type=click.FloatRange(min=0.0), default=None,
+              help="How long the gusts take to build up to PEAK and to die down again, s "
+              "(default a quarter of the --wind window each).")  # fmt: skip
+@click.option("--admission", "admission", default="fixed", show_default=True,
+              type=click.Choice(["fixed", "adaptive", "both"]),
+              help="fixed: admit by the certified lambda and the requests' kappa; adaptive: "
+              "also by the lambda and kappa the link's traffic shows (a high percentile "
+              "over a sliding window, never looser than the certificate: "
+              "docs/admission.md); both (--fast): the two runs of one seed into OUT/fixed "
+              "and OUT/adaptive, side by side in OUT/comparison.md and "
+              "OUT/adaptive-admission.png.")  # fmt: skip
 @fault_options()
 def demo(
     minutes: float,
@@ -65,6 +81,9 @@ def demo(
     web: str | None = None,
     chaos: tuple[str, ...] = (),
     router: bool = False,
+    wind: str | None = None,
+    admission: str = "fixed",
+    wind_ramp_s: float | None = None,
 ) -> None:
     """Fly the paper's experiment: groups of M fixed-wings admitted every T seconds into the
     link, through a ground station, a SITL and one executor per vehicle over Zenoh and
@@ -102,11 +121,48 @@ def demo(
         web=None if web is None else _web_address(web),
         chaos=_chaos_steps(chaos, fast, router),
         router=_router(router, fast),
+        wind=_wind(wind, fast, 60.0 * minutes, seed, wind_ramp_s),
+        admission=admission,
     )
+    if admission == "both":
+        _both(opts, run)
+        return
     try:
         report = _run_with_progress(opts, run)
     except RuntimeError as exc:
         raise CommandError(f"demo failed: {exc}") from None
+    _summary(report, out)
+
+
+def _both(opts: Any, run: Any) -> None:
+    """``--admission both``: the fixed and the adaptive run of one scenario, compared."""
+    import shlex
+    import sys
+    from dataclasses import replace
+
+    from skylane.demo.admission_report import comparison_markdown, plot_comparison
+
+    if not opts.fast:
+        raise CommandError("--admission both compares two --fast runs: add --fast")
+    reports = {}
+    for mode in ("fixed", "adaptive"):
+        try:
+            reports[mode] = _run_with_progress(
+                replace(opts, admission=mode, out=opts.out / mode), run
+            )
+        except RuntimeError as exc:
+            raise CommandError(f"demo ({mode}) failed: {exc}") from None
+        click.echo(f"{mode}: ", nl=False)
+        _summary(reports[mode], opts.out / mode, strict=False)
+    plot_comparison(reports["fixed"], reports["adaptive"], opts.out / "adaptive-admission.png")
+    command = "skylane " + shlex.join(sys.argv[1:])
+    text = comparison_markdown(reports["fixed"], reports["adaptive"], command)
+    (opts.out / "comparison.md").write_text(text)
+    click.echo(f"comparison: {opts.out / 'comparison.md'}")
+
+
+def _summary(report: dict[str, Any], out: Path, *, strict: bool = True) -> None:
+    """The run's one-line summary; a run with violations is an error when ``strict``."""
     ok = not report["violations"]
 
     def num(key: str, fmt: str = ".2f") -> str:
@@ -124,7 +180,7 @@ def demo(
     if report.get("faults"):
         click.echo(fault_line(report["faults"]))
     click.echo(f"report: {out / 'report.md'}")
-    if not ok:
+    if not ok and strict:
         raise CommandError(f"{len(report['violations'])} C1-C3 violations (see {out}/report.md)")
 
 
@@ -141,6 +197,26 @@ def _chaos_steps(texts: tuple[str, ...], fast: bool, router: bool = False) -> tu
     if not router and any(s.part == "router" for s in steps):
         raise CommandError("--chaos router@...: there is a router only with --router")
     return steps
+
+
+def _wind(
+    text: str | None, fast: bool, duration_s: float, seed: int, ramp_s: float | None = None
+) -> dict[str, Any] | None:
+    """``--wind`` checked here (one clear line), as sitl.wind.GustConfig fields."""
+    from dataclasses import asdict
+
+    from sitl.wind import parse_gusts
+
+    if text is None:
+        if ramp_s is not None:
+            raise CommandError("--wind-ramp-s shapes the --wind gusts: give --wind too")
+        return None
+    if not fast:
+        raise CommandError("--wind acts on the lockstep SITL: use it with --fast")
+    try:
+        return asdict(parse_gusts(text, duration_s=duration_s, seed=seed, ramp_s=ramp_s))
+    except ValueError as exc:
+        raise CommandError(f"--wind {exc}") from None
 
 
 def _router(router: bool, fast: bool) -> bool:

@@ -16,6 +16,7 @@ from typing import Any
 import click
 import zenoh
 
+from ground.certificates import Certificates
 from ground.network import load_network_file, load_routes
 from ground.station import GroundStation, estimate_lambda_s
 from ground.zenoh_io import GroundNode, open_session, send_route, send_swap
@@ -23,6 +24,8 @@ from protocols import Problem, ProtocolRejected, load_link
 from protocols.wire.keys import load_private_key
 from protocols.wire.signing import Signer
 from protocols.wire.zenoh_config import ZenohSettings, build_config, config_endpoints
+from skylane.certificate.options import certificate_option
+from skylane.commands.ground_security import zenoh_security
 from skylane.commands.journal import open_journal
 from skylane.commands.options import (
     DEFAULT_ZENOH_ENDPOINT,
@@ -102,6 +105,7 @@ def _shown_endpoints(settings: ZenohSettings) -> tuple[tuple[str, ...], tuple[st
     help="Ed25519 private key (skylane keys new): sign every protocol published "
     "(skylane.signed/1, docs/signing.md). Vehicles run with --trust DIR holding its .pub.",
 )
+@certificate_option
 @_zenoh_config_option(
     "its mode and endpoints apply unless --zenoh-listen / --zenoh-connect replace them "
     f"(no default {DEFAULT_ZENOH_ENDPOINT} with a file)."
@@ -127,6 +131,10 @@ def _shown_endpoints(settings: ZenohSettings) -> tuple[tuple[str, ...], tuple[st
 )
 @shown("--tick-s", default=0.1, type=click.FloatRange(0.01, 1.0),
        help="Monitor period, seconds (alerts come within about one period).")  # fmt: skip
+@shown("--admission", default="fixed", type=click.Choice(["fixed", "adaptive"]),
+       help="fixed: admit by each link's certified lambda and the requests' kappa; adaptive: "
+       "by the larger of those and what the live traffic shows, never more than certified "
+       "(docs/admission.md).")  # fmt: skip
 @click.pass_context
 def ground(
     ctx: click.Context,
@@ -135,12 +143,14 @@ def ground(
     zenoh_connect: tuple[str, ...],
     routes_path: Path | None,
     key_path: Path | None,
+    certificate_paths: tuple[Path, ...],
     zenoh_config: str | None,
     journal_path: Path | None,
     no_journal: bool,
     no_view: bool,
     lambda_trials: int,
     tick_s: float,
+    admission: str,
     **web: Any,
 ) -> None:
     """Run the ground station: broadcast the network's protocols and routes, admit vehicles
@@ -155,6 +165,7 @@ def ground(
     network = load_network_file(network_path)
     routes = load_routes(routes_path, network) if routes_path is not None else {}
     signer = Signer(load_private_key(key_path)) if key_path is not None else None
+    certificates = Certificates.load(certificate_paths, network) if certificate_paths else None
     settings = zenoh_settings(
         zenoh_connect, zenoh_listen, zenoh_config, default_listen=(DEFAULT_ZENOH_ENDPOINT,)
     )
@@ -174,6 +185,8 @@ def ground(
             signer=signer,
             journal=None if isinstance(journal, contextlib.nullcontext) else journal,
             web=web,
+            certificates=certificates,
+            admission=admission,
         )
 
 
@@ -191,6 +204,8 @@ def _run(
     signer: Signer | None = None,
     journal: Any = None,
     web: dict[str, Any] | None = None,
+    certificates: Certificates | None = None,
+    admission: str = "fixed",
 ) -> None:
     import os
 
@@ -209,7 +224,10 @@ def _run(
         signer=signer,
         journal=journal,
         start_doc={"pid": os.getpid(), "journal": str(getattr(journal, "path", ""))},
+        admission=admission,
     )
+    if admission == "adaptive":
+        click.echo("skylane ground: adaptive admission (docs/admission.md)", err=True)
     if journal is None:
         click.echo("skylane ground: no journal (--no-journal): a restart starts afresh", err=True)
     else:
@@ -224,10 +242,12 @@ def _run(
         )
     if signer is not None:
         click.echo(f"skylane ground: signing protocols with key {signer.key_id}", err=True)
+    for line in certificates.describe() if certificates is not None else ():
+        click.echo(f"skylane ground: {line}", err=True)
     endpoints = " ".join([f"listen {e}" for e in listen] + [f"connect {e}" for e in connect])
     mtime = _mtime(network_path)
     last_poll = time.monotonic()
-    with GroundNode(station, session) as node, serve_station(station, **(web or {})):
+    with GroundNode(station, session, certificates) as node, serve_station(station, **(web or {})):
         click.echo(
             f"skylane ground: serving {network.name} ({', '.join(network.links)}) on {endpoints}",
             err=True,
@@ -393,96 +413,4 @@ def route(
     click.echo(f"{vehicle}: route {','.join(ids)} published")
 
 
-def _endpoint_host(endpoint: str) -> str:
-    """``tls/HOST:PORT`` -> HOST (``[::1]`` -> ``::1``)."""
-    address = endpoint.split("/", 1)[-1].split("?", 1)[0].split("#", 1)[0]
-    host = address.rsplit(":", 1)[0] if ":" in address else address
-    return host.strip("[]")
-
-
-@ground.command("zenoh-security")
-@path_option(
-    "--out",
-    "out_dir",
-    required=True,
-    file_okay=False,
-    metavar="DIR",
-    help="Where to write the CA, the certificates and the configs.",
-)
-@click.option("--net", "net", required=True, help="Network name (the <net> of the keys).")
-@click.option(
-    "--listen",
-    "listen",
-    multiple=True,
-    default=("tls/0.0.0.0:7447",),
-    show_default=True,
-    metavar="ENDPOINT",
-    help="Where the ground listens (tls/...).",
-)
-@click.option(
-    "--connect",
-    "connect",
-    multiple=True,
-    required=True,
-    metavar="ENDPOINT",
-    help="Where vehicles reach the ground, e.g. tls/10.0.0.1:7447; its host goes "
-    "into the ground certificate's names.",
-)
-@click.option(
-    "--host",
-    "hosts",
-    multiple=True,
-    metavar="NAME|IP",
-    help="More DNS names or addresses for the ground certificate (repeatable).",
-)
-@click.option(
-    "--vehicle",
-    "vehicles",
-    multiple=True,
-    metavar="NAME",
-    help="A vehicle to make a certificate and config for (repeatable).",
-)
-@click.option(
-    "--operator",
-    "operators",
-    multiple=True,
-    metavar="NAME",
-    help="An operator (skylane ground swap/route) the ACL trusts like the ground (repeatable).",
-)
-@shown("--days", default=365.0, type=click.FloatRange(min=0.01), help="Certificate validity, days.")
-def zenoh_security(
-    out_dir: Path,
-    net: str,
-    listen: tuple[str, ...],
-    connect: tuple[str, ...],
-    hosts: tuple[str, ...],
-    vehicles: tuple[str, ...],
-    operators: tuple[str, ...],
-    days: float,
-) -> None:
-    """Write a CA, certificates and Zenoh configs for mutual TLS with an access-control list
-    under which only the ground (and --operator names) may publish protocols and routes.
-
-    Run `skylane ground --zenoh-config DIR/ground.json5 ...` and `skylane onboard
-    --zenoh-config DIR/<vehicle>.json5 ...`; docs/zenoh-security.md explains what the ACL
-    allows and its limits. Keep DIR/ca.key offline.
-    """
-    from skylane.zenoh_security import write_security_set
-
-    for ep in (*listen, *connect):
-        if not ep.startswith("tls/"):
-            raise CommandError(f"{ep}: the secure configs use tls/HOST:PORT endpoints")
-    if (out_dir / "ca.pem").exists():
-        raise CommandError(
-            f"{out_dir / 'ca.pem'} exists: choose an empty --out (a new CA would "
-            "invalidate every certificate signed by the old one)"
-        )
-    names = list(dict.fromkeys([*(_endpoint_host(e) for e in connect), *hosts]))
-    try:
-        made = write_security_set(out_dir, net, listen, connect, vehicles, names, operators, days)
-    except (ValueError, OSError) as exc:
-        raise CommandError(str(exc)) from None
-    click.echo(f"CA: {made.ca} (its key {made.ca_key}: keep it offline)")
-    click.echo(f"ground: {made.ground_config} (certificate for {', '.join(names)})")
-    for name, (_files, path) in made.vehicles.items():
-        click.echo(f"{name}: {path}")
+ground.add_command(zenoh_security)  # skylane/commands/ground_security.py

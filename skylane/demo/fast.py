@@ -17,9 +17,13 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
+from functools import partial
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from ground.adaptive import Estimate, LinkObserver
 from ground.network import single_link_network
 from ground.station import GroundStation, estimate_lambda_s
 from ground.web.picture import StationPicture
@@ -30,6 +34,7 @@ from onboard.runner import Runner
 from onboard.state import Phase
 from onboard.types import AdmissionRequest, Alert, NeighbourObservation, ProtocolOffer
 from protocols.wire.state import VehicleState, decode
+from sitl.wind import GustConfig, Gusts
 from skylane.demo.hosts import at_fix, group_request, waiting_link
 from skylane.demo.plan import Plan
 from skylane.demo.types import Progress
@@ -83,6 +88,7 @@ class Bus:
     """In-memory stand-in for Zenoh between the runners and the ground station."""
 
     def __init__(self, plan: Plan, station: GroundStation, now: Any) -> None:
+        self.shadow: LinkObserver | None = None  # fixed admission: what adaptive would read
         self.plan = plan
         self.station = station
         self.now = now
@@ -124,6 +130,9 @@ class Bus:
     def admit(self, link_id: str, request: dict[str, Any]) -> dict[str, Any]:
         reply = json.loads(self.station.on_admission(link_id, json.dumps(request).encode()))
         self.admissions.append({"t_s": round(self.sim(), 3), **reply})
+        if self.shadow is not None and reply.get("granted"):
+            q, p = np.asarray(request["q_m"]), np.asarray(request["p_mps"])
+            self.shadow.granted(reply["vehicles"], q, p)
         return dict(reply)
 
 
@@ -139,6 +148,9 @@ def run_fast(plan: Plan, out: Path, progress: Any = None, web: str | None = None
     """Run ``plan`` in lockstep; the same result dictionary as the transports mode."""
     t0_wall = time.monotonic()
     config = sitl_config(plan)
+    gusts = gusts_of(plan)
+    if gusts is not None:
+        config = replace(config, wind=gusts)
     harness = LockstepHarness(lambda sink: WorldSitl(config, sink=sink), plan.epoch_unix_s)
     sitl = harness.sitl
     world = World(plan, sitl)
@@ -151,8 +163,14 @@ def run_fast(plan: Plan, out: Path, progress: Any = None, web: str | None = None
         clock=now,
         routes={v.vehicle: (link.link_id,) for v in plan.vehicles},
         lambda_for=lambda lk: estimate_lambda_s(lk, trials=8),
+        admission=str(plan.extra.get("admission", "fixed")),
     )
     bus = Bus(plan, station, now)
+    observer = station.observers.get(link.link_id)
+    if observer is None:  # fixed: the same reading, shown beside it, used for nothing
+        c_star, lam = station.constants(link)
+        observer = bus.shadow = LinkObserver(link, c_star=c_star, lambda_s=lam)
+    reading: list[list[Any]] = []
     runners: dict[int, Runner] = {}
     records: dict[str, dict[str, Any]] = {}
     done_at: dict[int, float] = {}
@@ -221,6 +239,12 @@ def run_fast(plan: Plan, out: Path, progress: Any = None, web: str | None = None
             if sitl.time_s >= next_ground:
                 next_ground = sitl.time_s + 0.1
                 bus.publish(station.tick())
+                if bus.shadow is not None:
+                    m = station.monitor.metrics(link.link_id)
+                    state_of = partial(station.monitor.state_in, link_id=link.link_id)
+                    bus.shadow.observe(now(), m.hamiltonian, m.vehicles, state_of)
+                if len(metrics) % 5 == 0:
+                    reading.append(_reading(sitl.time_s, observer.estimate(now()), gusts))
                 recorder.maybe(now())
                 m = station.snapshot().links[0]
                 metrics.append([round(sitl.time_s, 3), len(m.vehicles), m.min_separation_m,
@@ -246,8 +270,66 @@ def run_fast(plan: Plan, out: Path, progress: Any = None, web: str | None = None
                     for row in metrics],
         "alerts": bus.alerts,
         "admissions": bus.admissions,
+        "admission_mode": (station.adaptive and "adaptive") or "fixed",
+        "reading_columns": list(READING_COLUMNS),
+        "reading": reading,
+        "certified_lambda_s": observer.certified_lambda_s,
     }  # fmt: skip
     return {"world": truth, "ground": ground, "host0": {"vehicles": records}, "swap_reply": swapped}
+
+
+READING_COLUMNS = (
+    "t_s",
+    "lambda_s",
+    "lambda_used_s",
+    "kappa",
+    "kappa_excess",
+    "kappa_used",
+    "rate_per_hour",
+    "certified_rate_per_hour",
+    "lambda_observations",
+    "gust_mps",
+)
+
+
+def _reading(t_s: float, e: Estimate, gusts: Gusts | None) -> list[Any]:
+    """One row of what the observer reads (READING_COLUMNS; NaN as None)."""
+    gust = 0.0
+    if gusts is not None:
+        gust = float(np.linalg.norm(gusts.at(t_s) - gusts.config.mean_enu_mps))
+    row = [
+        t_s,
+        e.lambda_s,
+        e.lambda_used_s,
+        e.kappa,
+        e.kappa_excess,
+        e.kappa_used,
+        e.rate_per_hour,
+        e.certified_rate_per_hour,
+        e.observations,
+        gust,
+    ]
+    return [
+        None
+        if isinstance(x, float) and not math.isfinite(x)
+        else round(x, 4)
+        if isinstance(x, float)
+        else x
+        for x in row
+    ]
+
+
+def gusts_of(plan: Plan) -> Gusts | None:
+    """The plan's ``--wind`` gusts (``Plan.extra["wind"]``: GustConfig fields), else None."""
+    doc = plan.extra.get("wind")
+    if not doc:
+        return None
+    fields = {
+        **doc,
+        "length_s": tuple(doc.get("length_s", (6.0, 16.0))),
+        "mean_enu_mps": tuple(doc.get("mean_enu_mps", (0.0, 0.0, 0.0))),
+    }
+    return Gusts(GustConfig(**fields))
 
 
 def _no_own_admission(r: Runner) -> dict[str, Any]:

@@ -77,6 +77,7 @@ def build_plan(opts: DemoOptions, mode: str) -> Plan:
         faults=opts.faults,
         router=opts.router,
     )
+    plan = replace(plan, extra={**plan.extra, **opts.plan_extra()})  # --wind, --admission
     if mode == "fast":
         return plan
     # with a router its port comes from the router itself (run_transports: bound on port 0)

@@ -200,6 +200,7 @@ def ground_main(run_dir: Path, web: str | None = None) -> None:
         lambda_for=partial(estimate_lambda_s, trials=8),
         journal=journal,
         start_doc={"pid": os.getpid(), "sim_s": round(clock.sim_s(), 3)},
+        admission=str(plan.extra.get("admission", "fixed")),  # --admission (ground.adaptive)
     )
     lock = threading.Lock()
     alerts: list[dict[str, Any]] = []

@@ -18,6 +18,8 @@ from typing import Any
 import numpy as np
 
 from protocols.control.safety import safety_constants
+from skylane.demo.admission_report import plot_run
+from skylane.demo.admission_report import section as admission_section
 from skylane.demo.plan import Plan
 
 VIOLATION_KINDS = ("separation", "speed", "boundary")
@@ -142,6 +144,9 @@ def summarise(plan: Plan, results: dict[str, Any]) -> dict[str, Any]:
         }
     if plan.swap is not None:
         report["swap"] = _swap_summary(plan, world, results.get("swap_reply"))
+    adm = admission_section(plan, results)
+    if adm is not None:
+        report["admission"] = adm
     return report
 
 
@@ -207,6 +212,9 @@ def write_report(
     report = summarise(plan, results)
     (out / "report.json").write_text(json.dumps(report, indent=1, default=str))
     figures = make_plots(plan, results, out) if plots else []
+    if plots and report.get("admission"):
+        plot_run(report["admission"], out / "admission.png")
+        figures.append("admission.png")
     (out / "report.md").write_text(markdown(report, figures))
     return report
 

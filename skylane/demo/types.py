@@ -10,6 +10,7 @@ import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from protocols.wire.faults import FaultConfig
 from skylane.demo.chaos import ChaosStep
@@ -50,6 +51,18 @@ class DemoOptions:
     #: kill -9 and restart parts during a run through the transports (skylane.demo.chaos)
     chaos: tuple[ChaosStep, ...] = ()
     router: bool = False  # --router: a `skylane router` process is the Zenoh hub
+    #: --wind PEAK[@START-END]: gusts on the SITL's physics (sitl.wind.GustConfig fields)
+    wind: dict[str, Any] | None = None
+    #: --admission: "fixed" (the certified lambda and the requests' kappa) or "adaptive"
+    #: (ground.adaptive: also what the traffic shows)
+    admission: str = "fixed"
+
+    def plan_extra(self) -> dict[str, Any]:
+        """What the plan carries for these options in ``Plan.extra`` (wind, admission)."""
+        extra: dict[str, Any] = {"admission": self.admission}
+        if self.wind is not None:
+            extra["wind"] = dict(self.wind)
+        return extra
 
 
 @dataclass

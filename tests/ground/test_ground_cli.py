@@ -121,7 +121,7 @@ def test_the_real_process_serves_reloads_and_stops_on_sigterm(tmp_path: Path) ->
     routes.write_text(json.dumps({"uav1": ["L1"]}))
     ep = f"tcp/127.0.0.1:{free_port()}"
     args = ["ground", "--network", str(network), "--zenoh-listen", ep, "--no-view"]
-    args += ["--routes", str(routes), "--lambda-trials", "1"]
+    args += ["--routes", str(routes), "--lambda-trials", "1", "--admission", "adaptive"]
     selector = topics.protocols_selector(doc["network"])
     pipes = {"stdout": subprocess.PIPE, "stderr": subprocess.PIPE}
     with (
@@ -147,6 +147,14 @@ def test_the_real_process_serves_reloads_and_stops_on_sigterm(tmp_path: Path) ->
         ((_, latest),) = query_json(session, selector, timeout_s=1.0)
         assert latest["version"] == 2 and latest["v_hat_mps"] == [15, 0, 0]
         assert stop(proc, timeout_s=10) == 0
+        assert "adaptive admission" in proc.stderr.read().decode()
+
+
+def test_an_unknown_admission_mode_exits_2_naming_the_choices(capsys) -> None:
+    paper = str(EXAMPLES / "paper-link.json")
+    assert main(["ground", "--network", paper, "--no-view", "--admission", "bogus"]) == 2
+    err = capsys.readouterr().err
+    assert "'bogus' is not one of 'fixed', 'adaptive'" in err and "Traceback" not in err
 
 
 def test_bad_routes_file_exits_2_with_one_line_per_problem(tmp_path: Path, capsys) -> None:

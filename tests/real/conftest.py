@@ -29,6 +29,14 @@ FLIGHT_FIXTURES = {"planes", "copters"}
 FLIGHTS_ENABLED = os.environ.get("SKYLANE_REAL_FLIGHTS", "1") != "0"
 
 
+# Flights too sensitive to this host for `make test`: three PX4 SIH instances at once need
+# most of the two cores, and when the VM's host steals 25-50 % of the CPU for seconds (vmstat's
+# st, measured in stop 24's rehearsals) a PX4 pauses for up to 3.3 s, its executor misses
+# COM_OF_LOSS_T and PX4 leaves OFFBOARD: 8 of 12 runs on this machine failed so. They run in
+# `make test-real` (SKYLANE_REAL_HEAVY=1), reported in the closing notes.
+HEAVY_ENABLED = os.environ.get("SKYLANE_REAL_HEAVY", "0") == "1"
+
+
 def _is_flight(item: pytest.Item) -> bool:
     names = set(getattr(item, "fixturenames", ()))
     return bool(names & FLIGHT_FIXTURES) or Path(str(item.fspath)).name.startswith("test_px4_")
@@ -37,11 +45,14 @@ def _is_flight(item: pytest.Item) -> bool:
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     here = Path(__file__).resolve().parent
     skip_flight = pytest.mark.skip(reason="real flights turned off (SKYLANE_REAL_FLIGHTS=0)")
+    skip_heavy = pytest.mark.skip(reason="a heavy real flight: `make test-real` runs it")
     for item in items:
         if here in Path(str(item.fspath)).resolve().parents:
             item.add_marker(pytest.mark.real_autopilot)
             if not FLIGHTS_ENABLED and _is_flight(item):
                 item.add_marker(skip_flight)
+            elif not HEAVY_ENABLED and item.get_closest_marker("real_heavy") is not None:
+                item.add_marker(skip_heavy)
 
 
 @pytest.fixture(scope="session")

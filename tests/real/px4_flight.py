@@ -247,7 +247,7 @@ class GcsWatcher:
 
 #: the ground and the executors run at this nice level when the test may raise priority
 #: (root, as in CI): on a companion computer the executor has a processor of its own, here it
-#: shares two cores with three PX4s (niced, px4_kit.PX4_NICE) and whatever else runs. At
+#: shares two cores with three PX4s (at nice 0, px4_kit) and whatever else runs. At
 #: nice 0 beside a loaded host its steps came up to 4.7 s apart and PX4 left OFFBOARD, and
 #: in one CI run three executors took 41-57 s to print their first line. Each is a session
 #: of its own (start_new_session), so its autogroup is niced (tests/kit/priority.py)

@@ -21,21 +21,19 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from tests.kit.priority import set_session_nice
 from tests.kit.waiting import wait_for
 
 API_PORT_BASE = 14540
 GCS_PORT = 14550  # every instance's ground-station link sends here
 GCS_LOCAL_PORT_BASE = 18570  # ... from 18570 + N (where commands to instance N go)
 SPEED_FACTOR = 10.0
-#: PX4 runs at this nice level: each instance has ~30 threads and the scheduler is fair per
-#: thread, so three instances at nice 0 starved each single-threaded Python executor (and
-#: this test's reader) for seconds (their UDP sockets queued 100 kB-6 MB, HEARTBEATs were
-#: dropped, setpoints stopped; measured). Niced, a starved PX4 simply runs slower, which its
-#: executor follows on the autopilot's clock (--clock autopilot). Until the CI of stop 23 only
-#: the threads were niced, which ranks them within PX4's own session alone: with autogroups on
-#: (tests/kit/priority.py) each PX4 still took a full session's share of the CPU.
-PX4_NICE = int(os.environ.get("SKYLANE_PX4_NICE", "10"))
+#: PX4 runs at the ordinary priority, its executors above it (px4_flight.EXECUTOR_NICE). Until
+#: stop 23 PX4 was started at nice 10 from inside its own session, which with Linux autogroups
+#: changes nothing against other sessions (tests/kit/priority.py, benchmarks/session_nice.py).
+#: Niced on its session's autogroup it did lose the CPU, and a starved PX4 does not run slower:
+#: its clock is the wall clock times its speed factor, so after a stall its time jumps (the
+#: executors saw 5.8-8.7 s of PX4 time pass in 1-2 s, found no step in between, and PX4 left
+#: OFFBOARD after COM_OF_LOSS_T; measured in a rehearsal of stop 24)
 LOCK_PATH = Path("/tmp/skylane-px4-ports.lock")
 #: set on every instance: no ulog (the logger and its file writer took 11 % of a core per
 #: instance at speed factor 5, a sixth of its CPU; measured with SIH quads); the tests read
@@ -164,9 +162,7 @@ def start_px4(
         stdout=log,
         stderr=subprocess.STDOUT,
         start_new_session=True,
-        preexec_fn=lambda: os.nice(PX4_NICE) and None,
     )
-    set_session_nice(proc.pid, PX4_NICE)  # its session's share too (tests/kit/priority.py)
     log.close()
     return Px4Process(instance, model, proc, work)
 

@@ -128,6 +128,7 @@ def test_one_real_px4_quad_flies_the_link(px4_firmware: Path, tmp_path: Path) ->
     summary("px4 quad", wall_s=round(time.monotonic() - t0, 1), **stats)
 
 
+@pytest.mark.real_heavy  # make test-real (tests/real/conftest.py says why)
 @pytest.mark.timeout(300)
 def test_three_real_px4_quads_enter_20_s_apart(px4_firmware: Path, tmp_path: Path) -> None:
     t0 = time.monotonic()

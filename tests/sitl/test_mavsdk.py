@@ -50,14 +50,22 @@ async def connect(port: int) -> tuple[Mavsdk, Any]:
     return sdk, system
 
 
-def run_sitl(flavour_name: str, speedup: float) -> tuple[BackgroundSitl, int]:
+def run_sitl(
+    flavour_name: str, speedup: float, params: dict[str, float] | None = None
+) -> tuple[BackgroundSitl, int]:
     port = free_udp_port_base(1)
-    config = SitlConfig(HOME, (VehicleSpec(FLAVOURS[flavour_name], 1),))
+    spec = VehicleSpec(FLAVOURS[flavour_name], 1, params=dict(params or {}))
+    config = SitlConfig(HOME, (spec,))
     return BackgroundSitl(config, f"udpout://127.0.0.1:{port}", speedup), port
 
 
 def test_px4_multicopter_connect_arm_takeoff_and_offboard_velocity() -> None:
-    server, port = run_sitl("px4-multicopter", 5.0)
+    # COM_OF_LOSS_T (1 s of PX4 time by default) times the speed-up: MAVSDK streams its
+    # offboard setpoints on its own wall clock, and at 5x its 0.2 s of wall time ran out under
+    # 26-42 % CPU steal (stop 24): PX4 left OFFBOARD for POSCTL and came back, and the
+    # velocity never settled within the wait. Scaled, MAVSDK keeps the 1 s it has at 1x
+    speedup = 5.0
+    server, port = run_sitl("px4-multicopter", speedup, {"COM_OF_LOSS_T": 1.0 * speedup})
 
     async def scenario() -> None:
         sdk, system = await connect(port)
