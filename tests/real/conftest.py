@@ -32,8 +32,8 @@ FLIGHTS_ENABLED = os.environ.get("SKYLANE_REAL_FLIGHTS", "1") != "0"
 # Flights too sensitive to this host for `make test`: three PX4 SIH instances at once need
 # most of the two cores, and when the VM's host steals 25-50 % of the CPU for seconds (vmstat's
 # st, measured in stop 24's rehearsals) a PX4 pauses for up to 3.3 s, its executor misses
-# COM_OF_LOSS_T and PX4 leaves OFFBOARD: 8 of 12 runs on this machine failed so. They run in
-# `make test-real` (SKYLANE_REAL_HEAVY=1), reported in the closing notes.
+# COM_OF_LOSS_T and PX4 leaves OFFBOARD: 9 of 12 runs on this machine that day (CI included)
+# failed so. They run in `make test-real` (SKYLANE_REAL_HEAVY=1), reported in the closing notes.
 HEAVY_ENABLED = os.environ.get("SKYLANE_REAL_HEAVY", "0") == "1"
 
 
