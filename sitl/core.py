@@ -14,7 +14,7 @@ import logging
 import math
 import struct
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,7 +25,7 @@ from sitl.clock import FixedStepper
 from sitl.config import SitlConfig, SitlError, VehicleSpec
 from sitl.firmware.autopilot import Autopilot, AutopilotConfig
 from sitl.firmware.families import make_autopilot
-from sitl.firmware.flavours import STREAMABLE
+from sitl.firmware.flavours import STREAMABLE, Flavour
 from sitl.firmware.requests import Reply, SendMessage, StatusText
 from sitl.link_signing import SetupSigning
 from sitl.mavlink_io import VehicleLink, tlog_record
@@ -383,25 +383,31 @@ FW_ENVELOPE_PARAMS = {
 }
 
 
+def fixed_wing_params(flavour: Flavour, params: Mapping[str, float]) -> FixedWingParams:
+    """The fixed-wing model's envelope for ``flavour`` with these parameter values (all of
+    :data:`FW_ENVELOPE_PARAMS`' names; also what skylane.analysis flies)."""
+    ardupilot = flavour.is_ardupilot
+    names = FW_ENVELOPE_PARAMS["ardupilot" if ardupilot else "px4"]
+    v_min, v_max, cruise, bank_deg, climb, sink, takeoff = (params[n] for n in names)
+    return FixedWingParams(
+        airspeed_min_mps=0.9 * v_min if ardupilot else v_min,
+        airspeed_max_mps=v_max,
+        cruise_mps=cruise,
+        bank_max_rad=math.radians(bank_deg),
+        climb_max_mps=climb,
+        sink_max_mps=sink,
+        takeoff_alt_m=takeoff,
+        **(ARDUPLANE_RESPONSE if ardupilot else {}),
+    )
+
+
 def _fw_params(specs: Sequence[VehicleSpec]) -> FixedWingParams:
     """The fixed-wing model's envelope from the first fixed-wing flavour's parameter defaults."""
     for s in specs:
         if s.flavour.fixed_wing:
             d = {p.name: p.default for p in s.flavour.params}
             d.update(s.params)
-            ardupilot = s.flavour.is_ardupilot
-            names = FW_ENVELOPE_PARAMS["ardupilot" if ardupilot else "px4"]
-            v_min, v_max, cruise, bank_deg, climb, sink, takeoff = (d[n] for n in names)
-            return FixedWingParams(
-                airspeed_min_mps=0.9 * v_min if ardupilot else v_min,
-                airspeed_max_mps=v_max,
-                cruise_mps=cruise,
-                bank_max_rad=math.radians(bank_deg),
-                climb_max_mps=climb,
-                sink_max_mps=sink,
-                takeoff_alt_m=takeoff,
-                **(ARDUPLANE_RESPONSE if ardupilot else {}),
-            )
+            return fixed_wing_params(s.flavour, d)
     return FixedWingParams()
 
 

@@ -37,7 +37,7 @@ from onboard.types import AutopilotKind, SpeedEnvelope
 from protocols.control.kinematics import FixedWingLimits
 from protocols.document.link import Link
 from protocols.errors import UserError
-from sitl.core import ARDUPLANE_RESPONSE, FW_ENVELOPE_PARAMS
+from sitl.core import ARDUPLANE_RESPONSE, fixed_wing_params
 from sitl.firmware.autopilot import AutopilotConfig
 from sitl.firmware.flavours import FLAVOURS
 from sitl.firmware.px4_response import PX4_SIH, Px4Response
@@ -103,23 +103,6 @@ def _defaults(flavour: str) -> dict[str, float]:
     return {p.name: float(p.default) for p in FLAVOURS[flavour].params}
 
 
-def _fw_params(flavour: str, params: dict[str, float]) -> FixedWingParams:
-    """The kinematic fixed-wing as ``sitl.core`` builds it for this flavour's parameters."""
-    ardupilot = FLAVOURS[flavour].is_ardupilot
-    names = FW_ENVELOPE_PARAMS["ardupilot" if ardupilot else "px4"]
-    v_min, v_max, cruise, bank_deg, climb, sink, takeoff = (params[n] for n in names)
-    return FixedWingParams(
-        airspeed_min_mps=0.9 * v_min if ardupilot else v_min,
-        airspeed_max_mps=v_max,
-        cruise_mps=cruise,
-        bank_max_rad=math.radians(bank_deg),
-        climb_max_mps=climb,
-        sink_max_mps=sink,
-        takeoff_alt_m=takeoff,
-        **(ARDUPLANE_RESPONSE if ardupilot else {}),
-    )
-
-
 def _guidance(kind: AutopilotKind, envelope: tuple[float, float] | None) -> GuidanceConfig:
     """The executor's guidance configuration for ``kind``, as ``onboard.config`` builds it."""
     cfg = _EXECUTOR
@@ -160,7 +143,7 @@ def airframe(name: str, link: Link | None = None) -> Airframe:
             params["AIRSPEED_MIN"] = max(v_min_link, ARDUPLANE_AIRSPEED_MIN_FLOOR_MPS)
         env = (params["AIRSPEED_MIN"], params["AIRSPEED_MAX"])
         kind = AutopilotKind.ARDUPLANE
-        fw = _fw_params("arduplane", params)
+        fw = fixed_wing_params(FLAVOURS["arduplane"], params)
         return Airframe(
             name,
             "fixed-wing",
@@ -179,7 +162,7 @@ def airframe(name: str, link: Link | None = None) -> Airframe:
         params["FW_AIRSPD_MIN"] = max(v_min_link, lowest)
         env = (params["FW_AIRSPD_MIN"], params["FW_AIRSPD_MAX"])
         kind = AutopilotKind.PX4_FW
-        fw = _fw_params("px4-fixedwing", params)
+        fw = fixed_wing_params(FLAVOURS["px4-fixedwing"], params)
         flown = (PX4_SIH.fw_trim_speed_mps[0][1], PX4_SIH.fw_trim_speed_mps[-1][1])
         return Airframe(
             name, "fixed-wing", kind, fixed_wing=fw, px4=PX4_SIH, envelope_mps=env,

@@ -87,6 +87,23 @@ class Loop:
         self.q, self.p, _ = rk4_step(self.q, self.p, dt_s, accel, _no_dissipation)
 
 
+class _RowLoop(Loop):
+    """A loop whose per-vehicle state is a set of arrays, one row per vehicle."""
+
+    def _rows(self) -> dict[str, np.ndarray]:
+        raise NotImplementedError
+
+    def _set_rows(self, rows: dict[str, np.ndarray]) -> None:
+        raise NotImplementedError
+
+    def _append(self, new: dict[str, np.ndarray]) -> None:
+        old = self._rows()
+        self._set_rows({key: np.concatenate([old[key], new[key]]) for key in old})
+
+    def keep(self, mask: np.ndarray) -> None:
+        self._set_rows({key: value[mask] for key, value in self._rows().items()})
+
+
 def _substeps(af: Airframe, dt_s: float) -> tuple[int, float]:
     n_sub = max(1, math.ceil(dt_s / af.substep_s - 1e-9))
     return n_sub, dt_s / n_sub
@@ -100,7 +117,7 @@ def _window(af: Airframe, link: Link) -> tuple[float, float]:
     return window
 
 
-class FixedWingLoop(Loop):
+class FixedWingLoop(_RowLoop):
     """ArduPlane or PX4 fixed-wing: executor references, adapter, autopilot, kinematic model."""
 
     def __init__(self, af: Airframe, link: Link) -> None:
@@ -168,11 +185,7 @@ class FixedWingLoop(Loop):
             "trim_s": np.full(k, -math.inf), "fw_speed": v.copy(),
             "line": np.column_stack([q_m[:, 0], q_m[:, 1], theta]), "q": q_m, "p": p_mps,
         }  # fmt: skip
-        old = self._rows()
-        self._set_rows({key: np.concatenate([old[key], new[key]]) for key in old})
-
-    def keep(self, mask: np.ndarray) -> None:
-        self._set_rows({key: value[mask] for key, value in self._rows().items()})
+        self._append(new)
 
     # ------------------------------------------------------------------ executor
     def control(self, u_mps2: FloatArray, t_s: float) -> None:
@@ -303,7 +316,7 @@ class FixedWingLoop(Loop):
         self.p = vel
 
 
-class MulticopterLoop(Loop):
+class MulticopterLoop(_RowLoop):
     """ArduCopter or PX4 multicopter: velocity + feed-forward setpoints, the kinematic model."""
 
     def __init__(self, af: Airframe, link: Link) -> None:
@@ -343,11 +356,7 @@ class MulticopterLoop(Loop):
             "yaw": np.zeros(k), "integ": np.zeros((k, 2)), "sp_vel": p_mps.copy(),
             "sp_acc": np.zeros((k, 3)), "q": q_m, "p": p_mps,
         }  # fmt: skip
-        old = self._rows()
-        self._set_rows({key: np.concatenate([old[key], new[key]]) for key in old})
-
-    def keep(self, mask: np.ndarray) -> None:
-        self._set_rows({key: value[mask] for key, value in self._rows().items()})
+        self._append(new)
 
     def control(self, u_mps2: FloatArray, t_s: float) -> None:
         if self.n == 0:
