@@ -5,7 +5,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint typecheck pytest bench fuzz clean conformance dist wheel-flight
+.PHONY: demo test lint typecheck pytest bench bench-city fuzz clean conformance dist wheel-flight
 
 $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "skylane needs Python 3.11 or newer, found " + sys.version.split()[0])'
@@ -47,6 +47,13 @@ fuzz: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/apf.py
+
+# the city over two routers and two ground shards (docs/scaling.md section 6): the sweep at
+# the default 10 Hz tick, 5 000 x 1 Hz with 4 Hz ticks, and 10 000 x 1 Hz on the 256-link grid
+bench-city: $(STAMP)
+	$(BIN)/python benchmarks/city.py --sweep
+	$(BIN)/python benchmarks/city.py --fleet 5000 --shard-arg=--tick-s=0.25
+	$(BIN)/python benchmarks/city.py --grid 8x18
 
 clean:
 	rm -rf $(VENV) build dist *.egg-info .pytest_cache .mypy_cache .ruff_cache

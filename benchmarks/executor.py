@@ -7,7 +7,16 @@ measured from the moment GLOBAL_POSITION_INT is decoded to the moment the setpoi
 handed to the socket (so it includes waiting for the event loop behind the other executors).
 The pure ``step`` without I/O is timed in the same run as the baseline.
 
-Usage: ``.venv/bin/python benchmarks/executor.py [--seconds 5] [--counts 1,100]
+Printed beside it, because the figure above leaves two things out:
+- *sent -> setpoint*: from the stand-in's ``sendto`` (its monotonic clock, the same as ours,
+  carried in GLOBAL_POSITION_INT.relative_alt, a field the executor does not read) to the
+  setpoint: it adds the time the datagram waited in its socket before the busy loop read it;
+- the pure step *cold*: after 50 ms idle, as a 20 Hz executor alone runs it (its caches gone),
+  where the baseline runs steps back to back;
+- the CPU time the executors' process used per setpoint, and the share of a core it got
+  (below 1 while it had work: other processes had the core).
+
+Usage: ``.venv/bin/python benchmarks/executor.py [--seconds 5] [--counts 1,100] [--profile]
 [--flight-logs DIR]`` (with ``--flight-logs`` every executor writes its flight log there, as
 ``skylane onboard`` does by default: run with and without it to see what the log costs)
 """
@@ -18,11 +27,13 @@ import argparse
 import asyncio
 import contextlib
 import logging
+import math
 import multiprocessing
 import socket
 import statistics
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -48,7 +59,7 @@ class StandIn:
     """Streams a copter's HEARTBEAT (GUIDED, armed) and position to one executor, which
     sends to its socket (bound to port 0: ``port``; the executor is ``udpout`` to it)."""
 
-    def __init__(self, sysid: int, lat: float, lon: float, alt: float) -> None:
+    def __init__(self, sysid: int, lat: float, lon: float, alt: float, epoch_s: float) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
         self.sock.setblocking(False)
@@ -56,6 +67,7 @@ class StandIn:
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1)
         self.lat, self.lon, self.alt = lat, lon, alt
         self.peer: tuple[str, int] | None = None
+        self.epoch_s = epoch_s  # time.monotonic() of the run's start (shared by fork)
 
     def send(self, heartbeat: bool) -> None:
         with contextlib.suppress(BlockingIOError):
@@ -68,11 +80,17 @@ class StandIn:
             base = mavlink.MAV_MODE_FLAG_SAFETY_ARMED | mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
             msg = m.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, 3, base, 4, 4)
             self.sock.sendto(bytes(msg.pack(m)), self.peer)
+        # the send time (us since epoch_s) in relative_alt, a field the executor does not read
         msg = m.global_position_int_encode(
-            0, round(self.lat * 1e7), round(self.lon * 1e7), round(self.alt * 1e3), 0,
-            0, 1000, 0, 65535,
+            0, round(self.lat * 1e7), round(self.lon * 1e7), round(self.alt * 1e3),
+            sent_us(self.epoch_s), 0, 1000, 0, 65535,
         )  # fmt: skip
         self.sock.sendto(bytes(msg.pack(m)), self.peer)
+
+
+def sent_us(epoch_s: float) -> int:
+    """Microseconds of time.monotonic() since ``epoch_s`` (an int32: 35 minutes)."""
+    return round((time.monotonic() - epoch_s) * 1e6)
 
 
 T0_S = 1.0e9  # the pure steps' clock
@@ -146,7 +164,54 @@ def _stream_process(stand_ins: list[StandIn], stop: Any) -> None:
         s.sock.close()
 
 
-async def run_executors(count: int, seconds: float, logs: Path | None = None) -> list[float]:
+def cold_step_s(samples: int = 100, idle_s: float = 0.05) -> list[float]:
+    """Time of the pure step after ``idle_s`` of sleep each (one 20 Hz executor alone: its
+    caches and the core's clock have gone elsewhere meanwhile), seconds per call."""
+    cfg, tel, state = _inside_the_link()
+    out = []
+    for i in range(samples):
+        now, inputs = _inputs_at(tel, i)
+        time.sleep(idle_s)
+        start_s = time.perf_counter()
+        state, _ = step(state, inputs, now, cfg)
+        out.append(time.perf_counter() - start_s)
+    return out
+
+
+@dataclass
+class RunResult:
+    """One run of ``count`` executors, over the measured window."""
+
+    latencies_s: list[float]  # GLOBAL_POSITION_INT decoded -> setpoint handed to the socket
+    sent_s: list[float]  # the stand-in's sendto -> the same setpoint
+    cpu_s: float  # CPU time of this process (every executor, the event loop)
+    wall_s: float
+
+
+def _watch_sent(runner: Runner, epoch_s: float, out: list[float]) -> None:
+    """For each setpoint the runner counts in ``latencies_s``, append sent -> setpoint to
+    ``out``: its latency plus (decoded - sent), the send time read from relative_alt."""
+    decoder = runner.mav.decoder  # type: ignore[attr-defined]
+    handle, tick = decoder.handle, runner.tick
+    sent: list[float] = [math.nan]
+
+    def on_message(msg: Any) -> None:
+        if msg.get_type() == "GLOBAL_POSITION_INT":
+            sent[0] = epoch_s + msg.relative_alt * 1e-6
+        handle(msg)
+
+    def on_tick() -> Any:
+        n = len(runner.latencies_s)
+        result = tick()
+        if len(runner.latencies_s) > n:
+            out.append(runner.latencies_s[-1] + runner.mav.store.position_wall_s - sent[0])
+        return result
+
+    decoder.handle = on_message
+    runner.tick = on_tick  # type: ignore[method-assign]
+
+
+async def run_executors(count: int, seconds: float, logs: Path | None = None) -> RunResult:
     link = load_link(LINK_FILE)
     lat, lon, alt = link_to_geodetic(
         np.column_stack([np.linspace(50, 950, count), np.zeros(count), np.zeros(count)]), link
@@ -154,7 +219,8 @@ async def run_executors(count: int, seconds: float, logs: Path | None = None) ->
     positions = [(float(lat[i]), float(lon[i]), float(alt[i])) for i in range(count)]
     # bound here (port 0: no port is chosen and then taken by another process, the
     # "Address already in use" race), inherited by the forked child that streams from them
-    stand_ins = [StandIn(i + 1, *pos) for i, pos in enumerate(positions)]
+    epoch_s = time.monotonic()
+    stand_ins = [StandIn(i + 1, *pos, epoch_s) for i, pos in enumerate(positions)]
     ports = [s.port for s in stand_ins]
     ctx = multiprocessing.get_context("fork")  # the child only sends UDP; no threads here
     proc_stop = ctx.Event()
@@ -164,6 +230,7 @@ async def run_executors(count: int, seconds: float, logs: Path | None = None) ->
         s.sock.close()  # the child's copies stream; the parent's are not used
     stop = asyncio.Event()
     latencies: list[float] = []
+    sent: list[float] = []
     runners: list[Runner] = []
     try:
         async with contextlib.AsyncExitStack() as stack, asyncio.TaskGroup() as tg:
@@ -180,23 +247,35 @@ async def run_executors(count: int, seconds: float, logs: Path | None = None) ->
                     flight_log=None if logs is None else str(logs / f"v{i}.jsonl"),
                 )
                 runner = await start(cfg, stack)
+                _watch_sent(runner, epoch_s, sent)
                 runners.append(runner)
                 tg.create_task(runner.run(stop))
             await asyncio.sleep(1.0)  # warm-up: engagement, first steps
             for r in runners:
                 r.latencies_s.clear()
+            sent.clear()
+            wall0, cpu0 = time.monotonic(), time.process_time()
             await asyncio.sleep(seconds)
+            cpu_s, wall_s = time.process_time() - cpu0, time.monotonic() - wall0
             stop.set()
     finally:
         proc_stop.set()
         proc.join(5)
     for r in runners:
         latencies += list(r.latencies_s)
-    return latencies
+    return RunResult(latencies, sent[: len(latencies)], cpu_s, wall_s)
 
 
 def _pct(values: list[float], q: float) -> float:
     return float(np.percentile(np.array(values), q))
+
+
+def _figures(values: list[float], b50: float, b99: float) -> str:
+    p50, p99, top = _pct(values, 50), _pct(values, 99), max(values)
+    return (
+        f"p50 {p50 * 1e3:.3f} ms ({p50 / b50:.1f}x baseline)  p99 {p99 * 1e3:.3f} ms "
+        f"({p99 / b99:.1f}x)  max {top * 1e3:.3f} ms"
+    )
 
 
 def main() -> None:
@@ -204,27 +283,56 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=5.0)
     parser.add_argument("--counts", default="1,100")
     parser.add_argument("--flight-logs", type=Path, help="each executor writes a flight log here")
+    parser.add_argument(
+        "--profile",
+        action="store_true",
+        help="run each count under cProfile too and print where its process spent the time "
+        "(cProfile slows every call: its latencies are not the figures above)",
+    )
     args = parser.parse_args()
     logging.basicConfig(level=logging.ERROR)
     base = pure_step_s()
     b50, b99 = _pct(base, 50), _pct(base, 99)
     print(f"pure step (no I/O): p50 {b50 * 1e3:.3f} ms  p99 {b99 * 1e3:.3f} ms  (baseline)")
+    cold = cold_step_s()
+    print(f"pure step after 50 ms idle (cold): p50 {_pct(cold, 50) * 1e3:.3f} ms  "
+          f"p99 {_pct(cold, 99) * 1e3:.3f} ms ({_pct(cold, 50) / b50:.1f}x baseline)")  # fmt: skip
     rec = recorder_step_s()
     r_mean, b_mean = statistics.fmean(rec), statistics.fmean(base)
     print(f"flight-log recorder after each step: p50 {_pct(rec, 50) * 1e3:.3f} ms  mean "
           f"{r_mean * 1e3:.3f} ms ({r_mean / b_mean:.1%} of the pure step's mean)")  # fmt: skip
     for count in (int(c) for c in args.counts.split(",")):
-        lat = asyncio.run(run_executors(count, args.seconds, args.flight_logs))
+        run = asyncio.run(run_executors(count, args.seconds, args.flight_logs))
+        lat = run.latencies_s
         if not lat:
             print(f"{count:4d} executors: no setpoints sent")
             continue
-        p50, p99 = _pct(lat, 50), _pct(lat, 99)
+        p99 = _pct(lat, 99)
         print(
-            f"{count:4d} executors: {len(lat)} setpoints, telemetry->setpoint p50 "
-            f"{p50 * 1e3:.3f} ms ({p50 / b50:.1f}x baseline)  p99 {p99 * 1e3:.3f} ms "
-            f"({p99 / b99:.1f}x)  mean {statistics.fmean(lat) * 1e3:.3f} ms  "
-            f"goal p99 < 2 ms: {'met' if p99 < 2e-3 else 'NOT met'}"
+            f"{count:4d} executors: {len(lat)} setpoints ({len(lat) / run.wall_s:.0f}/s), "
+            f"telemetry decoded->setpoint {_figures(lat, b50, b99)}  "
+            f"goal p99 <= 2 ms: {'met' if p99 <= 2e-3 else 'NOT met'}"
         )
+        print(
+            f"{'':4s}            sent->setpoint {_figures(run.sent_s, b50, b99)}; CPU "
+            f"{run.cpu_s / len(lat) * 1e3:.3f} ms per setpoint, the process had "
+            f"{run.cpu_s / run.wall_s:.2f} of a core"
+        )
+        if args.profile:
+            _profile(count, args.seconds, args.flight_logs)
+
+
+def _profile(count: int, seconds: float, logs: Path | None) -> None:
+    """The run again under cProfile: the functions with the most time of their own."""
+    import cProfile
+    import pstats
+
+    profiler = cProfile.Profile()
+    profiler.enable()
+    asyncio.run(run_executors(count, seconds, logs))
+    profiler.disable()
+    print(f"--- cProfile, {count} executors (start-up included), by own time:")
+    pstats.Stats(profiler).sort_stats("tottime").print_stats(25)
 
 
 if __name__ == "__main__":

@@ -69,6 +69,10 @@ class Broadcaster:
         Link -> bytes to publish; :func:`protocol_bytes` (with ``signer``) if not given.
     signer : Signer, optional
         Sign every protocol published (``skylane ground --key``).
+    serves : collection of link ids, optional
+        A ground shard's links (default every link): only their protocols are published, and
+        only the routes whose first link is one of them (every route is still checked
+        against the whole network, and kept: a shard knows where its vehicles go next).
     """
 
     def __init__(
@@ -78,7 +82,9 @@ class Broadcaster:
         *,
         encode: Callable[[Link], bytes] | None = None,
         signer: Signer | None = None,
+        serves: Collection[str] | None = None,
     ) -> None:
+        self._serves = None if serves is None else frozenset(serves)
         self._network = network
         self._links: dict[str, Link] = dict(network.links)
         self.signer = signer
@@ -118,8 +124,17 @@ class Broadcaster:
         return topics.protocol_key(self.name, link_id), self._payloads[link_id]
 
     def protocol_publications(self) -> list[Publication]:
-        """Every link's current protocol, in file order."""
-        return [self.protocol_publication(lid) for lid in self._links]
+        """Every served link's current protocol, in file order."""
+        return [self.protocol_publication(lid) for lid in self._links if self.serves(lid)]
+
+    def serves(self, link_id: str) -> bool:
+        """Whether this ground publishes ``link_id`` (its shard owns it)."""
+        return self._serves is None or link_id in self._serves
+
+    def serves_route(self, vehicle: str) -> bool:
+        """Whether this ground publishes ``vehicle``'s route: it serves its first link."""
+        links = self._routes.get(vehicle, ((), 0))[0]
+        return bool(links) and self.serves(links[0])
 
     def route_entry(self, vehicle: str) -> tuple[tuple[str, ...], int]:
         """A vehicle's route and its route version."""
@@ -131,7 +146,7 @@ class Broadcaster:
         return topics.route_key(self.name, vehicle), json.dumps(doc, separators=(",", ":")).encode()
 
     def route_publications(self) -> list[Publication]:
-        return [self.route_publication(v) for v in self._routes]
+        return [self.route_publication(v) for v in self._routes if self.serves_route(v)]
 
     # -- a restart ----------------------------------------------------------------------
 

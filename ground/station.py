@@ -3,6 +3,7 @@
 Transport-free and thread-safe (one lock): ``zenoh_io`` calls the ``on_*`` methods from
 Zenoh's callback threads and :meth:`GroundStation.tick` from its loop, and puts the
 ``(key, payload)`` publications they return. Payloads in and out are bytes.
+A station given a :class:`~ground.shard.Shard` serves its links only (docs/deploy.md).
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ from .broadcaster import Broadcaster, Publication, content_digest
 from .journal import events as ev
 from .journal.recovery import Recorder, Recovered, recover
 from .monitor import Monitor, MonitorConfig, Snapshot
+from .shard import Shard
 
 log = logging.getLogger(__name__)
 
@@ -79,6 +81,8 @@ class GroundStation:
     admission : "fixed" or "adaptive"
         ``adaptive``: each link's admission also judges by the λ and κ its traffic shows
         (:mod:`ground.adaptive`; ``adaptive_config`` its window and percentile).
+    shard : Shard, optional
+        The links this station serves (:mod:`ground.shard`); default every link.
     """
 
     def __init__(
@@ -96,6 +100,7 @@ class GroundStation:
         start_doc: Mapping[str, Any] | None = None,
         admission: str = "fixed",
         adaptive_config: AdaptiveConfig | None = None,
+        shard: Shard | None = None,
     ) -> None:
         if admission not in ADMISSION_MODES:
             raise ValueError(f"admission must be one of {ADMISSION_MODES}, got {admission!r}")
@@ -108,10 +113,13 @@ class GroundStation:
         self._c_star_for = c_star_for
         self._cache: dict[str, tuple[float, float]] = {}
         self.lead_s = lead_s
-        self.broadcaster = Broadcaster(network, routes, signer=signer)
-        self.monitor = Monitor(network.links, monitor_config)
+        self.shard = shard
+        owned = shard.links if shard is not None and not shard.every_link else None
+        self.broadcaster = Broadcaster(network, routes, signer=signer, serves=owned)
+        self.monitor = Monitor(network.links, monitor_config, owned)
         self.admissions: dict[str, Admission] = {}
-        self.dropped_states = 0
+        self.dropped_states = 0  # malformed or of another network
+        self.received_states = self.duplicate_states = 0
         for link in network.links.values():
             self._install_admission(link)
         self.journal = journal
@@ -176,7 +184,9 @@ class GroundStation:
             lid: (parse_link(r.document, f"journal: {lid} v{r.version}"), r.payload)
             for lid, r in rec.protocols.items()
         }
-        fresh = self.broadcaster.resume(published, keep)
+        fresh = [
+            lid for lid in self.broadcaster.resume(published, keep) if self.broadcaster.serves(lid)
+        ]
         dropped = self.broadcaster.restore_routes(rec.routes)
         for vehicle in dropped:
             log.warning("journal: route of %s no longer fits the network: dropped", vehicle)
@@ -242,6 +252,8 @@ class GroundStation:
         return self._cache[key]
 
     def _install_admission(self, link: Link) -> None:
+        if not self.broadcaster.serves(link.link_id):
+            return
         c_star, lam = self.constants(link)
         adm = self.admissions.get(link.link_id)
         new = Admission(link, c_star=c_star, lambda_s=lam, clock=self._clock, lead_s=self.lead_s)
@@ -270,6 +282,9 @@ class GroundStation:
     def on_swap(self, link_id: str, payload: bytes | None) -> tuple[bytes, list[Publication]]:
         """Operator swap of ``link_id``'s protocol; (reply, publications)."""
         source = f"swap {link_id}"
+        if not self.broadcaster.serves(link_id):
+            why = f"{link_id} is not served by this ground shard"
+            return _reply({"ok": False, "link": link_id, "problems": [why]}), []
         try:
             doc = decode_json(bytes(payload or b""), source)
             if isinstance(doc, dict) and doc.get("link") != link_id:
@@ -310,7 +325,8 @@ class GroundStation:
     def reload(self, network: Network) -> list[Publication]:
         """Adopt an edited network file; publications of the links that changed."""
         for link in network.links.values():
-            self.constants(link)
+            if self.broadcaster.serves(link.link_id):
+                self.constants(link)
         with self._lock:
             changed = self.broadcaster.reload(network)
             links = self.broadcaster.links
@@ -319,11 +335,12 @@ class GroundStation:
                 if lid not in links:
                     del self.admissions[lid]
                     self.observers.pop(lid, None)
-            for lid in changed:
+            served = [lid for lid in changed if self.broadcaster.serves(lid)]
+            for lid in served:
                 self._install_admission(links[lid])
                 self._record_protocol(lid, "reload")
-            self._record_operator("reload", "", "", {"ok": True, "changed": changed})
-            return [self.broadcaster.protocol_publication(lid) for lid in changed]
+            self._record_operator("reload", "", "", {"ok": True, "changed": served})
+            return [self.broadcaster.protocol_publication(lid) for lid in served]
 
     def on_route(self, vehicle: str, payload: bytes | None) -> tuple[bytes, list[Publication]]:
         """Operator route assignment; payload ``{"links": [...]}``; (reply, publications)."""
@@ -413,7 +430,8 @@ class GroundStation:
     # -- monitor ------------------------------------------------------------------------
 
     def on_state(self, payload: bytes) -> None:
-        """One vehicle state from the wire; malformed or foreign ones are dropped."""
+        """One vehicle state from the wire; malformed or foreign ones are dropped. A state
+        heard twice (on its tile key and the legacy key) is ingested once."""
         try:
             state = decode(payload)
         except ProtocolRejected as exc:
@@ -424,7 +442,10 @@ class GroundStation:
             self.dropped_states += 1
             return
         with self._lock:
-            self.monitor.ingest(state, self._clock())
+            if self.monitor.ingest(state, self._clock()):
+                self.received_states += 1
+            else:  # (vehicle, seq) already ingested: the same state on the other key
+                self.duplicate_states += 1
 
     def tick(self) -> list[Publication]:
         """Run the monitor now; the alert publications that open episodes."""
@@ -451,6 +472,10 @@ class GroundStation:
         with self._lock:
             now = self._clock()
             return {lid: obs.estimate(now) for lid, obs in self.observers.items()}
+
+    def vehicles_in_view(self) -> int:
+        with self._lock:
+            return self.monitor.in_view()
 
     def snapshot(self) -> Snapshot:
         with self._lock:

@@ -25,6 +25,7 @@ from types import MappingProxyType
 import numpy as np
 
 from onboard import failsafe as fs
+from onboard import link_floats
 from onboard import neighbours as nb
 from onboard.autopilot.modes import requested_mode
 from onboard.guidance import (
@@ -36,6 +37,7 @@ from onboard.guidance import (
     speed_window,
     to_guidance,
 )
+from onboard.link_floats import Mat3, Vec3
 from onboard.protocol_cache import offer
 from onboard.state import (
     COMMANDING,
@@ -55,8 +57,6 @@ from onboard.types import (
     Outputs,
     OwnTelemetry,
 )
-from protocols.control.potentials import wall_distances_m
-from protocols.document.geometry import in_junction, inside_tube
 from protocols.document.link import Link
 from protocols.wire.mavlink_ids import Cmd
 
@@ -70,12 +70,13 @@ def _absorb(
     """Fold this step's inputs into the state (cache, neighbours, route, acks)."""
     log: list[LogLine] = []
     alerts: list[Alert] = []
-    cache, report = offer(
-        state.cache, inputs.protocols, now_s, config.network, verify=config.verify
-    )
-    log += report.log
-    alerts += report.alerts
-    own_keys = frozenset({f"zenoh:{config.vehicle}"})
+    cache = state.cache
+    if inputs.protocols:  # (offer() of nothing is the cache as it was, and no report)
+        cache, report = offer(cache, inputs.protocols, now_s, config.network, verify=config.verify)
+        log += report.log
+        alerts += report.alerts
+    # (the common step brings no sighting: nothing to copy or to build for it)
+    own_keys = frozenset({f"zenoh:{config.vehicle}"}) if inputs.neighbours else frozenset()
     table = nb.update(
         state.neighbours,
         inputs.neighbours,
@@ -83,11 +84,14 @@ def _absorb(
         max_age_s=config.neighbour_max_age_s,
         ignore_keys=own_keys,
     )
-    seen = dict(state.source_seen_s)
-    for obs in inputs.neighbours:
-        seen[obs.source] = max(seen.get(obs.source, obs.t_s), obs.t_s)
-    for source, t_s in inputs.source_seen_s:
-        seen[source] = max(seen.get(source, t_s), t_s)
+    source_seen_s = state.source_seen_s
+    if inputs.neighbours or inputs.source_seen_s:
+        seen = dict(source_seen_s)
+        for obs in inputs.neighbours:
+            seen[obs.source] = max(seen.get(obs.source, obs.t_s), obs.t_s)
+        for source, t_s in inputs.source_seen_s:
+            seen[source] = max(seen.get(source, t_s), t_s)
+        source_seen_s = MappingProxyType(seen)
     route = state.route
     if inputs.route is not None and inputs.route != state.route:
         if state.phase in (Phase.WAITING, Phase.EXITED, Phase.FAILSAFE):
@@ -132,12 +136,12 @@ def _absorb(
         state,
         cache=cache,
         neighbours=table,
-        source_seen_s=MappingProxyType(seen),
+        source_seen_s=source_seen_s,
         telemetry_gap_s=gap,
         telemetry=inputs.telemetry if inputs.telemetry is not None else state.telemetry,
         status=inputs.status if inputs.status is not None else state.status,
         route=route,
-        granted=state.granted | inputs.granted_links,
+        granted=state.granted | inputs.granted_links if inputs.granted_links else state.granted,
         refusals=max(counts.values(), default=0),
         refusals_by_command=counts,
         last_refusal=last_refusal,
@@ -319,10 +323,12 @@ def _commanding(
     telemetry = state.telemetry
     link = state.cache.active(state.link_id, now_s)
     assert telemetry is not None and link is not None  # checked by the failsafes
-    q, p, rot = own_in_link(telemetry, link)
+    # the step's geometry on floats (onboard.link_floats: equal to the numpy references)
+    lf = link_floats.of(link)
+    q, p, rot = _own(telemetry, lf)
 
     # phase changes driven by where the vehicle is
-    if state.phase is Phase.ENTERING and bool(inside_tube(q.reshape(1, 3), link)[0]):
+    if state.phase is Phase.ENTERING and link_floats.inside_tube(lf, q):
         log.append(LogLine(now_s, "info", f"FOLLOWING {link.link_id}"))
         state = _go(state, Phase.FOLLOWING, now_s)
     if state.phase is Phase.FOLLOWING:
@@ -330,7 +336,7 @@ def _commanding(
             state.route[state.route_index + 1] if state.route_index + 1 < len(state.route) else ""
         )
         nxt = state.cache.active(nxt_id, now_s) if nxt_id else None
-        if nxt is not None and bool(in_junction(q.reshape(1, 3), link, nxt)[0]):
+        if nxt is not None and link_floats.in_junction(lf, link_floats.of(nxt), q):
             window = speed_window(nxt, config.guidance.envelope)
             if isinstance(window, str):
                 return _abort(state, "envelope", window, now_s, config, log, alerts)
@@ -346,13 +352,15 @@ def _commanding(
                 route_index=state.route_index + 1,
             )
             link = nxt
-            q, p, rot = own_in_link(telemetry, link)
+            lf = link_floats.of(link)
+            q, p, rot = _own(telemetry, lf)
         else:
-            d_in = np.asarray(wall_distances_m(q.reshape(1, 3), link)).reshape(-1)
-            trigger = fs.left_tube(d_in, link.link_id, config.failsafe)
-            if trigger is not None:
-                return _fail(state, trigger, now_s, log, alerts)
-            if _past_exit(q, link):
+            d_in = link_floats.wall_distances(lf, q)
+            if any(d < 0.0 for d in d_in):  # fs.left_tube's own test, and its words
+                trigger = fs.left_tube(np.array(d_in), link.link_id, config.failsafe)
+                if trigger is not None:
+                    return _fail(state, trigger, now_s, log, alerts)
+            if link_floats.past_exit(lf, q):
                 if nxt_id:
                     why = f"past the exit of {link.link_id} without a valid protocol for {nxt_id}"
                     return _abort(state, "protocol", why, now_s, config, log, alerts)
@@ -363,11 +371,12 @@ def _commanding(
                 )
     if state.phase is Phase.TRANSITION:
         previous = state.cache.links.get(state.from_link_id)
-        in_next = bool(inside_tube(q.reshape(1, 3), link)[0])
+        in_next = link_floats.inside_tube(lf, q)
         in_prev = False
         if previous is not None:
-            q_prev, _, _ = own_in_link(telemetry, previous)
-            in_prev = bool(inside_tube(q_prev.reshape(1, 3), previous)[0])
+            lf_prev = link_floats.of(previous)
+            q_prev, _, _ = _own(telemetry, lf_prev)
+            in_prev = link_floats.inside_tube(lf_prev, q_prev)
         if not in_next and not in_prev:
             why = f"left both {state.from_link_id} and {link.link_id} during the transition"
             return _abort(state, "boundary", why, now_s, config, log, alerts)
@@ -395,25 +404,29 @@ def _commanding(
         last_guidance=guidance,
     )
     state, mode_request, send = _engagement(state, now_s, config, engage_mode, log)
-    q_t = (float(q[0]), float(q[1]), float(q[2]))
-    p_t = (float(p[0]), float(p[1]), float(p[2]))
     out = Outputs(
         guidance=guidance if send else None,
         mode_request=mode_request,
         alerts=tuple(alerts),
         log=tuple(log),
-        q_link_m=q_t,
-        p_link_mps=p_t,
+        q_link_m=q,
+        p_link_mps=p,
     )
     return state, out
+
+
+def _own(telemetry: OwnTelemetry, lf: link_floats.LinkFloats) -> tuple[Vec3, Vec3, Mat3]:
+    """Own position, velocity and NED rotation in the link frame (guidance.own_in_link)."""
+    t = telemetry
+    return link_floats.own_state(lf, t.lat_deg, t.lon_deg, t.alt_m, t.vel_ned_mps)
 
 
 def _law(
     state: ExecutorState,
     telemetry: OwnTelemetry,
-    q: np.ndarray,
-    p: np.ndarray,
-    rot: np.ndarray,
+    q: Vec3,
+    p: Vec3,
+    rot: Mat3,
     link: Link,
     window: tuple[float, float],
     age_s: float,
@@ -425,10 +438,10 @@ def _law(
     q_now = predict_own(q, p, age_s, config.failsafe.telemetry_timeout_s)
     gain = link.K_per_s  # the law's velocity gain, for the speed reference (to_guidance)
     if state.phase is Phase.ENTERING:
-        u = entering_acceleration(q_now, p, link, config.guidance)
+        u = entering_acceleration(np.array(q_now), np.array(p), link, config.guidance)
         gain = config.guidance.enter_gain_per_s
     else:
-        q_nb = nb.positions_in_link(
+        q_nb = nb.positions_as_floats(
             state.neighbours, q_now, link, now_s, merge_m=config.neighbour_merge_m
         )
         u = protocol_acceleration(q_now, p, q_nb, link)
@@ -480,9 +493,3 @@ def _engagement(
         log.append(LogLine(now_s, "info", f"requesting {engage_mode}"))
         return replace(state, engage_requested_s=now_s), ModeRequest.ENGAGE, px4
     return state, None, px4
-
-
-def _past_exit(q_m: np.ndarray, link: Link) -> bool:
-    """Beyond the exit face (A_exit q > b_exit for some row)."""
-    values = link.exit.A @ q_m - link.exit.b_m
-    return bool(np.any(values > 0.0))

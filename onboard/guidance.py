@@ -11,9 +11,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
+from onboard import link_floats
+from onboard.link_floats import Mat3, Vec3
 from onboard.types import Guidance, OwnTelemetry, SpeedEnvelope
 from protocols.control.apf import acceleration_for
 from protocols.control.kinematics import FixedWingLimits, to_fixed_wing
@@ -67,7 +70,7 @@ def speed_window(link: Link, envelope: SpeedEnvelope | None) -> tuple[float, flo
     lo, hi = link.v_min_mps, link.v_max_mps
     if envelope is not None:
         lo, hi = max(lo, envelope.v_min_mps), min(hi, envelope.v_max_mps)
-    v_hat = link.speed_hat_mps
+    v_hat = link_floats.of(link).speed_hat_mps  # link.speed_hat_mps, computed once
     if not lo <= v_hat <= hi:
         env = (
             ""
@@ -99,9 +102,13 @@ def own_in_link(telemetry: OwnTelemetry, link: Link) -> tuple[FloatArray, FloatA
 
 
 def protocol_acceleration(
-    q_m: FloatArray, p_mps: FloatArray, q_neighbours_m: FloatArray, link: Link
+    q_m: FloatArray | Vec3,
+    p_mps: FloatArray | Vec3,
+    q_neighbours_m: FloatArray | tuple[Vec3, ...],
+    link: Link,
 ) -> FloatArray:
-    """The link protocol's u for this vehicle (link frame, m/s^2)."""
+    """The link protocol's u for this vehicle (link frame, m/s^2); tuples of floats (a step's)
+    take :func:`~protocols.control.apf.acceleration_for`'s float path without arrays."""
     return np.asarray(acceleration_for(q_m, p_mps, q_neighbours_m, link), dtype=np.float64)
 
 
@@ -154,7 +161,7 @@ def _turn_toward(p_des_mps: FloatArray, p_mps: FloatArray, gain_per_s: float) ->
     return turned
 
 
-def predict_own(q_m: FloatArray, p_mps: FloatArray, age_s: float, horizon_s: float) -> FloatArray:
+def predict_own(q_m: Any, p_mps: Any, age_s: float, horizon_s: float) -> Any:
     """Own position ``age_s`` after the telemetry was taken, at constant velocity (m, (3,)).
 
     The neighbours are predicted to the step's time (:func:`onboard.neighbours.positions_in_link`);
@@ -162,6 +169,9 @@ def predict_own(q_m: FloatArray, p_mps: FloatArray, age_s: float, horizon_s: flo
     every distance the law sees by |p| x age (5 m at 10 m/s after 0.5 s). ``horizon_s``
     bounds the extrapolation (the telemetry failsafe's limit)."""
     dt = min(max(age_s, 0.0), horizon_s)
+    if isinstance(q_m, tuple):  # a step's floats (link_floats.own_state): the same sums
+        (qx, qy, qz), (px, py, pz) = q_m, p_mps
+        return (qx + px * dt, qy + py * dt, qz + pz * dt)
     predicted: FloatArray = q_m + p_mps * dt
     return predicted
 
@@ -177,15 +187,29 @@ def hold_guidance(last: Guidance, now_s: float) -> Guidance:
     return replace(last, t_s=now_s, accel_ned_mps2=(0.0, 0.0, 0.0))
 
 
+def _vec3(v: Any) -> Vec3:
+    if isinstance(v, tuple):  # a step's own floats (onboard.link_floats)
+        return v
+    x, y, z = v.tolist() if isinstance(v, np.ndarray) else v
+    return float(x), float(y), float(z)
+
+
+def _mat3(m: Any) -> Mat3:
+    if isinstance(m, tuple):
+        return m
+    rows = m.tolist() if isinstance(m, np.ndarray) else m
+    return _vec3(rows[0]), _vec3(rows[1]), _vec3(rows[2])
+
+
 def to_guidance(
-    u_link: FloatArray,
+    u_link: FloatArray | Vec3,
     telemetry: OwnTelemetry,
-    p_mps: FloatArray,
+    p_mps: FloatArray | Vec3,
     link: Link,
     window: tuple[float, float],
     cfg: GuidanceConfig,
     now_s: float,
-    rot: FloatArray | None = None,
+    rot: FloatArray | Mat3 | None = None,
     *,
     speed_ref_mps: float | None = None,
     climb_ref_mps: float | None = None,
@@ -195,7 +219,8 @@ def to_guidance(
 ) -> Guidance:
     """Express the acceleration ``u_link`` as every setpoint form an adapter may use.
 
-    ``rot`` is :func:`ned_to_link_rotation` at the vehicle (computed when not given).
+    ``rot`` is :func:`ned_to_link_rotation` at the vehicle (computed when not given); arrays
+    or tuples (:func:`onboard.link_floats.own_state`'s) are taken alike.
 
     Fixed-wing speed: an autopilot's speed loop is a lag (tau ~ 2 s), so commanding
     ``v + a lead`` would realise only ``a lead / tau``. Instead the speed target is a reference
@@ -219,24 +244,32 @@ def to_guidance(
     much below it, sank at ~1.8 m/s for 12 s after engaging and then sat on the floor of the
     set A (docs/real-autopilots.md). With the references, a sink the protocol did not ask
     for is an altitude error the autopilot closes."""
+    lf = link_floats.of(link)
     if rot is None:
-        rot = ned_to_link_rotation(telemetry, link)
+        lat, lon, alt = telemetry.lat_deg, telemetry.lon_deg, telemetry.alt_m
+        rot_f = link_floats.own_state(lf, lat, lon, alt, (0.0, 0.0, 0.0))[2]
+    else:
+        rot_f = _mat3(rot)
+    # on floats (link_floats: equal to the numpy products to rounding)
+    ux, uy, uz = _vec3(u_link)
+    px, py, pz = _vec3(p_mps)
     lead = cfg.lead_s
     lo, hi = window
-    u_ned = u_link @ rot.T
-    p_cmd = p_mps + u_link * lead
-    speed3 = float(np.linalg.norm(p_cmd))
+    u_ned = link_floats.mat_vec(rot_f, (ux, uy, uz))
+    cx, cy, cz = px + ux * lead, py + uy * lead, pz + uz * lead
+    speed3 = math.sqrt(cx * cx + cy * cy + cz * cz)
     if speed3 > hi:
-        p_cmd = p_cmd * (hi / speed3)
-    v = math.hypot(float(p_mps[0]), float(p_mps[1]))
-    theta = math.atan2(float(p_mps[1]), float(p_mps[0]))
+        scale = hi / speed3
+        cx, cy, cz = cx * scale, cy * scale, cz * scale
+    v = math.hypot(px, py)
+    theta = math.atan2(py, px)
     if cfg.fixed_wing and cfg.limits is not None:
         fw = to_fixed_wing(
-            u_link.reshape(1, 3),
+            np.array([[ux, uy, uz]]),
             np.array([max(v, 0.5)]),
             np.array([theta]),
             cfg.limits,
-            climb_mps=np.array([float(p_mps[2])]),
+            climb_mps=np.array([pz]),
         )
         accel = float(np.asarray(fw.accel_mps2).reshape(-1)[0])
         turn_rate = float(np.asarray(fw.turn_rate_rps).reshape(-1)[0])
@@ -251,11 +284,11 @@ def to_guidance(
         ahead = min(max(turn_rate * course_lead, -MAX_COURSE_AHEAD_RAD), MAX_COURSE_AHEAD_RAD)
         theta_cmd = theta + ahead
     else:
-        speed = math.hypot(float(p_cmd[0]), float(p_cmd[1]))
-        theta_cmd = math.atan2(float(p_cmd[1]), float(p_cmd[0]))
+        speed = math.hypot(cx, cy)
+        theta_cmd = math.atan2(cy, cx)
         turn_rate = 0.0
-        climb_accel = float(u_link[2])
-    w = float(p_mps[2])
+        climb_accel = uz
+    w = pz
     alt = telemetry.alt_m
     if cfg.fixed_wing and climb_ref_mps is not None and alt_ref_m is not None:
         w_ref = climb_ref_mps + climb_accel * dt_s
@@ -266,14 +299,14 @@ def to_guidance(
         climb = min(max(w + climb_accel * lead, -cfg.sink_max_mps), cfg.climb_max_mps)
     if cfg.fixed_wing:
         # the fixed-wing command is speed + course + climb: make the velocity form agree
-        p_cmd = np.array([speed * math.cos(theta_cmd), speed * math.sin(theta_cmd), climb])
-    vel_ned = p_cmd @ rot.T
-    course = float(LinkFrame.of(link).heading_deg(theta_cmd)) % 360.0
+        cx, cy, cz = speed * math.cos(theta_cmd), speed * math.sin(theta_cmd), climb
+    vel_ned = link_floats.mat_vec(rot_f, (cx, cy, cz))
+    course = link_floats.heading_deg(lf, theta_cmd) % 360.0
     return Guidance(
         t_s=now_s,
         link_id=link.link_id,
-        accel_ned_mps2=(float(u_ned[0]), float(u_ned[1]), float(u_ned[2])),
-        vel_ned_mps=(float(vel_ned[0]), float(vel_ned[1]), float(vel_ned[2])),
+        accel_ned_mps2=u_ned,
+        vel_ned_mps=vel_ned,
         speed_mps=speed,
         course_deg=course,
         turn_rate_rps=turn_rate,

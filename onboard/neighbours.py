@@ -121,6 +121,22 @@ def positions_in_link(
     return np.array(kept, dtype=np.float64).reshape(-1, 3)
 
 
+def positions_as_floats(
+    table: NeighbourTable,
+    own_q_m: tuple[float, float, float],
+    link: Link,
+    now_s: float,
+    *,
+    merge_m: float = 1.0,
+) -> tuple[tuple[float, float, float], ...]:
+    """:func:`positions_in_link` as tuples of floats (an executor step's form; nothing to
+    convert when the table is empty, the common step)."""
+    if not table.entries:
+        return ()
+    q = positions_in_link(table, np.array(own_q_m), link, now_s, merge_m=merge_m)
+    return tuple((x, y, z) for x, y, z in q.tolist())
+
+
 def sources_seen(table: NeighbourTable) -> set[str]:
     """Sources with at least one fresh sighting."""
     return {o.source for o in table.entries.values()}

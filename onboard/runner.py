@@ -41,6 +41,15 @@ from protocols.wire.state import VehicleState
 log = logging.getLogger("skylane.onboard")
 
 
+async def _until_stop(stop: asyncio.Event, seconds: float) -> None:
+    """Wait ``seconds`` or until ``stop`` is set. asyncio.timeout rather than wait_for:
+    wait_for runs the wait in a task of its own (a task and two more passes of the event
+    loop per wait; a hundred executors in one process make thousands of these a second)."""
+    with contextlib.suppress(TimeoutError):
+        async with asyncio.timeout(seconds):
+            await stop.wait()
+
+
 class Flushable(Protocol):
     """A log file the runner flushes: ``onboard.flightlog.writer_io`` writers."""
 
@@ -225,6 +234,9 @@ class Runner:
         except ValueError as exc:  # ProtocolRejected: e.g. an out-of-range position
             log.warning("own state not published: %s", exc)
             return
+        hold = getattr(self.zio, "hold_protocols", None)  # its neighbourhood's r* (issue 16)
+        if hold is not None:
+            hold(self.state.cache.links.values())
         self.zio.publish_state(state)
         self.seq += 1
         self.last_state_pub_s = now
@@ -272,8 +284,7 @@ class Runner:
     async def _flush_logs(self, stop: asyncio.Event) -> None:
         """Flush the flight log and tlog whose oldest unwritten record is due (wall time)."""
         while not stop.is_set():
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(stop.wait(), FLUSH_CHECK_S)
+            await _until_stop(stop, FLUSH_CHECK_S)
             for f in self.log_files:
                 f.flush_due()
 
@@ -285,8 +296,7 @@ class Runner:
     async def _heartbeats(self, stop: asyncio.Event) -> None:
         while not stop.is_set():
             self.mav.send_heartbeat()
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(stop.wait(), 1.0)
+            await _until_stop(stop, 1.0)
 
     async def _steps(self, stop: asyncio.Event) -> None:
         # A new position steps at once. Without one for 1 / rate_hz (telemetry lost, or a slow
@@ -298,9 +308,15 @@ class Runner:
         event = self.mav.position_event
         last_position_tick = -math.inf
         while not stop.is_set():
-            got = False
-            with contextlib.suppress(TimeoutError):
-                got = await asyncio.wait_for(event.wait(), period)
+            # asyncio.timeout, not wait_for (see _until_stop): a position wakes this task in
+            # one pass of the event loop, not three behind every other executor's callbacks
+            got = event.is_set()
+            if got:
+                await asyncio.sleep(0)  # yield to the loop between steps, as a wait would
+            else:
+                with contextlib.suppress(TimeoutError):
+                    async with asyncio.timeout(period):
+                        got = await event.wait()
             if got:
                 wait = min_period - (self.wall() - last_position_tick)
                 if wait > 0:
@@ -319,8 +335,7 @@ class Runner:
         store = self.mav.store
         t0, n0 = self.clock(), store.position_count
         while not stop.is_set():
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(stop.wait(), poll_s)
+            await _until_stop(stop, poll_s)
             now = self.clock()
             if now - t0 < self.stream_check_s:
                 continue
@@ -337,8 +352,7 @@ class Runner:
 
     async def _watchdog(self, stop: asyncio.Event) -> None:
         while not stop.is_set():
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(stop.wait(), self.cfg.watchdog_s / 2)
+            await _until_stop(stop, self.cfg.watchdog_s / 2)
             gap_s = self.watchdog_clock() - self.last_tick_wall_s
             if gap_s > self.cfg.watchdog_s and self.last_tick_wall_s > 0:
                 self.hand_back(f"no executor step for {self.cfg.watchdog_s} s")

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import logging
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -184,6 +185,12 @@ async def start(
     runner = build_runner(cfg, mav, zio, clock=clock, wall=wall, flight_log=flight_log)
     if tlog is not None:
         runner.log_files.append(tlog)
+    # Everything start-up made (protocols, pymavlink's message classes, the Zenoh session,
+    # the other executors of a host) is moved out of the cyclic collector's sight: a full
+    # collection otherwise re-scans it in flight, a pause of milliseconds in the control
+    # loop (benchmarks/executor.py, 100 executors: p99 2.2-4.8 ms without, 0.6-1.3 ms with).
+    # Frozen objects are still freed by reference counting; only cycles among them stay.
+    gc.freeze()
     return runner
 
 

@@ -40,7 +40,7 @@ def _check_position(what: str, lat_deg: float, lon_deg: float, alt_m: float) -> 
 
 
 def _check_finite(what: str, *values: float) -> None:
-    if not all(math.isfinite(v) for v in values):
+    if not all(map(math.isfinite, values)):  # (map: every own position is checked)
         raise ImpossibleValue(f"{what}: not finite {values}")
 
 

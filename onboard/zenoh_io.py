@@ -5,9 +5,17 @@ Keys (design.md §4), with ``<net>`` the network and ``<id>`` this vehicle::
     skylane/<net>/link/<link>/protocol      subscribed per route link, and ``get`` at start
     skylane/<net>/link/<link>/certificate   the same; the certificate hash is logged
     skylane/<net>/route/<id>                subscribed and ``get`` at start
-    skylane/<net>/vehicle/*/state           neighbours in (protocols.wire.state), own state out
+    skylane/<net>/state/<tile>/<cell>/*     neighbours in (protocols.wire.state): one subscriber
+                                            per cell within r* + 30 m (protocols.wire.cells)
+    skylane/<net>/state/<tile>/<cell>/<id>  own state out, keyed by where it is ...
+    skylane/<net>/vehicle/<id>/state        ... and on the legacy key (one release)
     skylane/<net>/alert/<kind>/<id>         alerts out (JSON)
     skylane/<net>/alive/<id>                liveliness token
+    skylane/<net>/ground/link/*             the ground shards' tokens (onboard.ground_watch)
+    skylane/<net>/ground/alive              an older ground's single token
+
+The neighbourhood follows the vehicle at each own-state publication (:meth:`ZenohIO.follow`;
+docs/wire.md says why that covers junctions, entrances and the free airspace).
 
 The session (:func:`session_config`) is a client of the ground when the vehicle only
 connects, a peer when it listens, with multicast scouting off and explicit endpoints; it is
@@ -24,18 +32,20 @@ import json
 import logging
 import threading
 import zlib
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import zenoh
 
+from onboard.ground_watch import GroundWatch, parse_route
 from onboard.neighbours import StateOrder
 from onboard.ports import ZenohInbox
 from onboard.protocol_cache import offer_from_bytes
 from onboard.types import AdmissionRequest, Alert, NeighbourObservation, ProtocolOffer
+from protocols.document.link import Link
 from protocols.errors import ProtocolRejected, UserError
-from protocols.wire import topics
+from protocols.wire import cells, topics
 from protocols.wire.certificate import parse_certificate_ref
 from protocols.wire.faults import FaultConfig, FaultCounters, FaultModel
 from protocols.wire.state import VehicleState, decode
@@ -86,25 +96,6 @@ def session_config(settings: ZenohSettings) -> zenoh.Config:
     return config
 
 
-def parse_route(
-    payload: bytes, network: str | None = None, vehicle: str | None = None
-) -> tuple[str, ...] | str:
-    """A route: ``skylane.route/1`` ``{"network", "vehicle", "links": [...]}`` (the ground's
-    format) or a bare JSON list of link ids. Returns the link ids, or why not."""
-    try:
-        doc = json.loads(payload)
-    except (UnicodeDecodeError, ValueError) as exc:
-        return f"route is not JSON: {exc}"
-    if isinstance(doc, dict):
-        for key, mine in (("network", network), ("vehicle", vehicle)):
-            if mine is not None and key in doc and doc[key] != mine:
-                return f"route is for {key} {doc[key]!r}, not {mine!r}"
-    links = doc.get("links") if isinstance(doc, dict) else doc
-    if not isinstance(links, list) or not links or not all(isinstance(x, str) and x for x in links):
-        return 'route must be a non-empty JSON list of link ids (or {"links": [...]})'
-    return tuple(links)
-
-
 @dataclass
 class _Inbox:
     lock: threading.Lock = field(default_factory=threading.Lock)
@@ -114,8 +105,7 @@ class _Inbox:
     grants: dict[str, float] = field(default_factory=dict)  # link -> slot start, Unix s
     last_sample_s: float | None = None
     rejected: int = 0
-    ground_up: bool | None = None  # the ground's liveliness token; None: never seen
-    ground_seen_s: float | None = None  # when it was last known to be up
+    ground: GroundWatch = field(default_factory=GroundWatch)  # the route's shards' tokens
     resync: bool = False  # the ground came back: ask for protocols and route again
 
 
@@ -149,7 +139,14 @@ class ZenohIO:
         self._session: Any = None
         self._entities: list[Any] = []
         self._watched: set[str] = set()
-        self._state_pub: Any = None
+        self._state_pub: Any = None  # the legacy key's publisher
+        self._cell_pub: tuple[str, Any] | None = None  # (key, publisher) of the current cell
+        self._cell_subs: dict[cells.Cell, Any] = {}  # the neighbourhood's subscribers
+        #: R: the cells within it of the vehicle are subscribed, m (:meth:`hold_protocols`)
+        self.neighbourhood_radius_m = cells.neighbourhood_radius_m(())
+        self._refused_at: str = ""  # why the neighbourhood was last not followed (logged once)
+        #: cell subscribers declared and undeclared so far (benchmarks/neighbourhood.py)
+        self.declared = self.undeclared = 0
         #: link id -> the last skylane.certificate-ref/1 the ground published for it
         self.certificates: dict[str, dict[str, Any]] = {}
 
@@ -171,14 +168,11 @@ class ZenohIO:
         self._entities.append(
             s.declare_subscriber(topics.route_key(net, self.vehicle), self._on_route)
         )
-        self._entities.append(s.declare_subscriber(topics.states_selector(net), self._on_state))
         self._state_pub = s.declare_publisher(self._own_state_key)
         self._entities.append(self._state_pub)
-        self._entities.append(
-            s.liveliness().declare_subscriber(
-                topics.GROUND_ALIVE.key(net), self._on_ground, history=True
-            )
-        )
+        for key, callback in ((topics.ground_links_selector(net), self._on_ground_link),
+                              (topics.GROUND_ALIVE.key(net), self._on_ground)):  # fmt: skip
+            self._entities.append(s.liveliness().declare_subscriber(key, callback, history=True))
         s.get(topics.route_key(net, self.vehicle), self._on_reply_route, timeout=5.0)
         return self
 
@@ -186,18 +180,23 @@ class ZenohIO:
         self.close()
 
     def close(self) -> None:
-        for entity in reversed(self._entities):
+        cell_pub = [self._cell_pub[1]] if self._cell_pub is not None else []
+        for entity in [*reversed(self._entities), *self._cell_subs.values(), *cell_pub]:
             try:
                 entity.undeclare()
             except Exception as exc:  # closing must not fail on a half-closed session
                 log.debug("undeclare: %s", exc)
         self._entities.clear()
-        self._state_pub = None
+        self._cell_subs.clear()
+        self._state_pub = self._cell_pub = None
         self._session = None
         self._stack.close()  # closes the session opened in __enter__
 
     def watch_links(self, link_ids: Sequence[str]) -> None:
-        """Subscribe to these links' protocols and ``get`` their current version (late joiner)."""
+        """Subscribe to these links' protocols and ``get`` their current version (late joiner);
+        they are the route whose ground shards must be up (:meth:`ground_seen`)."""
+        with self._inbox.lock:
+            self._ground_event(self._inbox.ground.follow(tuple(link_ids), self.clock()))
         for link_id in link_ids:
             if link_id in self._watched or self._session is None:
                 continue
@@ -215,27 +214,36 @@ class ZenohIO:
         self._inbox.last_sample_s = self.clock()
 
     def _on_ground(self, sample: Any) -> None:
-        """The ground's token appeared (PUT) or went (DELETE: the ground stopped or died)."""
+        """An older ground's single token appeared (PUT) or went (DELETE: stopped or died)."""
         up = sample.kind == zenoh.SampleKind.PUT
-        now = self.clock()
         with self._inbox.lock:
-            was = self._inbox.ground_up
-            self._inbox.ground_up = up
-            self._inbox.ground_seen_s = now
-            if up and was is False:
-                self._inbox.resync = True
-        if up != was:
-            level = logging.INFO if was is None else logging.WARNING
-            log.log(level, "%s: ground %s", self.vehicle, "up" if up else "gone (token dropped)")
+            self._ground_event(self._inbox.ground.ground_alive(up, self.clock()))
+
+    def _on_ground_link(self, sample: Any) -> None:
+        """A ground shard's token for one link appeared or went."""
+        link_id = topics.last_segment(str(sample.key_expr), -1)
+        up = sample.kind == zenoh.SampleKind.PUT
+        with self._inbox.lock:
+            self._ground_event(self._inbox.ground.link(link_id, up, self.clock()))
+
+    def _ground_event(self, change: tuple[bool | None, bool | None]) -> None:
+        """Log a change of the ground's state for this vehicle; ask again when it came back
+        (the caller holds the inbox lock)."""
+        was, up = change
+        self._inbox.resync |= was is False and up is True
+        if up is not None and up != was:
+            missing = self._inbox.ground.missing()
+            why = f" (no shard holds {', '.join(missing)})" if missing else " (token dropped)"
+            log.log(logging.INFO if was is None else logging.WARNING, "%s: ground %s",
+                    self.vehicle, "up" if up else "gone" + why)  # fmt: skip
 
     def ground_seen(self) -> tuple[tuple[str, float], ...]:
-        """``(("ground", t),)``: now while the ground is up, else when it was last up;
-        ``()`` if it was never seen (a ground of an older version, or none yet)."""
+        """``(("ground", t),)``: now while the ground is up for this vehicle (every link of
+        its route held by a shard; an older ground: its ``ground/alive`` token), else when it
+        was last up; ``()`` if it was never up (no ground yet)."""
         with self._inbox.lock:
-            up, seen = self._inbox.ground_up, self._inbox.ground_seen_s
-        if up is None or seen is None:
-            return ()
-        return (("ground", self.clock() if up else seen),)
+            seen = self._inbox.ground.seen_s(self.clock())
+        return () if seen is None else (("ground", seen),)
 
     def _resync(self) -> None:
         """A late joiner again: ``get`` the watched links' protocols and the route."""
@@ -297,7 +305,8 @@ class ZenohIO:
             self._on_route(reply.ok)
 
     def _on_state(self, sample: Any) -> None:
-        if str(sample.key_expr) == self._own_state_key:  # own state echoed: not a neighbour
+        key = str(sample.key_expr)
+        if key == self._own_state_key or key.endswith("/" + self.vehicle):  # own echo
             return
         payload = sample.payload.to_bytes()
         if self._faults is not None:
@@ -423,9 +432,51 @@ class ZenohIO:
         info = self._session.info if self._session is not None else None
         return info is not None and bool(list(info.peers_zid()) or list(info.routers_zid()))
 
+    def hold_protocols(self, links: Iterable[Link]) -> None:
+        """The protocols the executor holds: their largest r* sizes the neighbourhood
+        (``protocols.wire.cells.neighbourhood_radius_m``). The runner calls it at each
+        own-state publication."""
+        self.neighbourhood_radius_m = cells.neighbourhood_radius_m(lk.r_star_m for lk in links)
+
+    @property
+    def subscribed_cells(self) -> frozenset[cells.Cell]:
+        """The cells whose states this vehicle receives now."""
+        return frozenset(self._cell_subs)
+
     def publish_state(self, state: VehicleState) -> None:
-        if self._state_pub is not None:
-            self._state_pub.put(state.encode())
+        """Put own state on its cell key and on the legacy key, then follow the neighbourhood
+        to where it is (declare the cells now within R, undeclare those beyond R + 20 m)."""
+        if self._state_pub is None or self._session is None:
+            return
+        payload = state.encode()
+        key = cells.state_key_at(self.network, self.vehicle, state.lat_deg, state.lon_deg)
+        if self._cell_pub is None or self._cell_pub[0] != key:
+            if self._cell_pub is not None:
+                self._cell_pub[1].undeclare()
+            self._cell_pub = (key, self._session.declare_publisher(key))
+        self._cell_pub[1].put(payload)
+        self._state_pub.put(payload)
+        self.follow(state.lat_deg, state.lon_deg)
+
+    def follow(self, lat_deg: float, lon_deg: float) -> None:
+        """Declare the cells within R of (lat, lon) not yet subscribed, undeclare those beyond
+        R + 20 m (``protocols.wire.cells.resubscribe``)."""
+        try:
+            held, radius_m = frozenset(self._cell_subs), self.neighbourhood_radius_m
+            add, drop = cells.resubscribe(held, lat_deg, lon_deg, radius_m)
+        except ValueError as exc:  # near a pole: keep what is subscribed, say so once
+            if str(exc) != self._refused_at:
+                log.warning("%s: neighbourhood not followed: %s", self.vehicle, exc)
+            self._refused_at = str(exc)
+            return
+        for cell in drop:
+            self._cell_subs.pop(cell).undeclare()
+        for cell in add:  # called on Zenoh's thread: a Python callback would get a thread each
+            direct = zenoh.handlers.Callback(self._on_state, indirect=False)
+            selector = cells.cell_selector(self.network, cell)
+            self._cell_subs[cell] = self._session.declare_subscriber(selector, direct)
+        self.declared += len(add)
+        self.undeclared += len(drop)
 
     def publish_alert(self, alert: Alert) -> None:
         """Put an alert as a ``skylane.alert/1`` document (the ground monitor's format)."""

@@ -194,7 +194,8 @@ def access_control(
     ``skylane/<network>/``, every other peer only what a vehicle needs.
 
     With ``vehicles`` (certificate CNs = vehicle ids), each may put only its own state
-    (``vehicle/<id>/state``), alerts (``alert/*/<id>``) and liveliness token
+    (``state/*/*/<id>``, in whichever cell it is, and the legacy ``vehicle/<id>/state``),
+    alerts (``alert/*/<id>``) and liveliness token
     (``alive/<id>``), so no vehicle can pose as another; a certificate holder not listed may
     still subscribe and query, not publish. Without, any certificate holder may put any
     vehicle's state, alerts and token.
@@ -225,6 +226,14 @@ def access_control(
             "ingress",
             [f"{net}/{part}/**" for part in ("link", "route", "admission", "vehicle", "alive")],
         ),
+        # which ground shards are up: the liveliness history of their link tokens (and of
+        # ground/alive for one release), never queries to the operator's ground/** commands
+        rule(
+            "vehicle-ground-watch",
+            ["liveliness_query"],
+            "ingress",
+            [f"{net}/ground/link/*", f"{net}/ground/alive"],
+        ),
         rule(
             "vehicle-declare",
             ["declare_subscriber", "declare_liveliness_subscriber"],
@@ -242,7 +251,7 @@ def access_control(
         {"id": "trusted", "rules": ["trusted-everything"], "subjects": ["trusted"]},
         {
             "id": "vehicles",
-            "rules": ["vehicle-query", "vehicle-declare", "to-vehicles"],
+            "rules": ["vehicle-query", "vehicle-ground-watch", "vehicle-declare", "to-vehicles"],
             "subjects": ["anyone"],
         },
     ]
@@ -253,7 +262,7 @@ def access_control(
                 f"publish-{name}",
                 ["put", "delete"],
                 "ingress",
-                [f"{net}/vehicle/{vid}/state", f"{net}/alert/*/{vid}"],
+                [f"{net}/state/*/*/{vid}", f"{net}/vehicle/{vid}/state", f"{net}/alert/*/{vid}"],
             )
         )
         rules.append(rule(f"alive-{name}", ["liveliness_token"], "ingress", [f"{net}/alive/{vid}"]))

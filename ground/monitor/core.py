@@ -28,6 +28,14 @@ Alerts, one per episode (:class:`~ground.alerts.AlertBook`):
   constant velocity to the newest one's time, every fresh vehicle (in any link or none) a
   neighbour.
 
+A ground shard (``skylane ground --links``) judges only the links it owns (``owned``): every
+vehicle it hears is assigned over the whole network's links as above (so two shards assign a
+vehicle alike), and one inside another shard's link is a neighbour (of the law's
+neighbours), counts as authorised there (a hand-over from it into an owned link is no rogue
+entry) and is never this shard's separation, speed, boundary, rogue, malfunction or stale
+case. A separation is judged between two vehicles inside the same link, so exactly one shard,
+that link's owner, alerts a pair.
+
 The alerts, metrics and views are those of the monitor before (link by link, kept as
 ``tests/ground/reference_monitor.py``); tests/ground/test_monitor_equivalence.py replays the
 same states into both.
@@ -36,7 +44,7 @@ same states into both.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 from dataclasses import replace
 from typing import Any
 
@@ -72,10 +80,18 @@ class Monitor:
     links : mapping of id to Link
         The links as currently broadcast (replace with :meth:`set_links` after a swap).
     config : MonitorConfig
+    owned : collection of link ids, optional
+        The links this monitor judges (a ground shard's); default every link.
     """
 
-    def __init__(self, links: Mapping[str, Link], config: MonitorConfig | None = None) -> None:
+    def __init__(
+        self,
+        links: Mapping[str, Link],
+        config: MonitorConfig | None = None,
+        owned: Collection[str] | None = None,
+    ) -> None:
         self.config = config or MonitorConfig()
+        self.owned = None if owned is None else frozenset(owned)
         c = self.config
         self._criterion = replace(c.malfunction, max_gap_s=2.0 * c.stale_after_s + 1.0)
         self.book = AlertBook(c.clear_after_s)
@@ -110,6 +126,10 @@ class Monitor:
         self._interned_of_pos = interned
         self._pos_of_interned = np.full(len(self._names), -1, dtype=np.intp)
         self._pos_of_interned[interned] = np.arange(len(interned))
+        owned = self.owned
+        self._owned_pos = np.array(
+            [owned is None or lid in owned for lid in self._ids] + [False], dtype=bool
+        )  # by position; the last entry (index -1) is "in no link"
         rows = self._rows
         for row in np.flatnonzero(rows.used):
             state = rows.states[row]
@@ -187,6 +207,15 @@ class Monitor:
     def metrics(self, link_id: str) -> LinkMetrics:
         return self._metrics[link_id]
 
+    def in_view(self) -> int:
+        """How many vehicles sent a state within ``stale_after_s`` (as of the last tick)."""
+        rows = self._rows
+        fresh = rows.used & (self._now - rows.num[:, RX] <= self.config.stale_after_s)
+        return int(np.count_nonzero(fresh))
+
+    def _judges(self, link_id: str) -> bool:
+        return self.owned is None or link_id in self.owned
+
     def states(self) -> dict[str, VehicleState]:
         """Every known vehicle's last state (in the order they were first seen)."""
         rows = self._rows
@@ -216,9 +245,8 @@ class Monitor:
                     bool(rows.authorised[row]),
                 )
             )
-        return Snapshot(
-            self._now, tuple(self._metrics.values()), tuple(views), tuple(self.book.history[-20:])
-        )
+        links = tuple(m for lid, m in self._metrics.items() if self._judges(lid))
+        return Snapshot(self._now, links, tuple(views), tuple(self.book.history[-20:]))
 
     def _name(self, interned: int) -> str:
         return self._names[interned] if interned >= 0 else ""
@@ -242,6 +270,9 @@ class Monitor:
         stale = rows.used & (age > cfg.stale_after_s)
         alerts = []
         for row in rows.in_order(stale & ~rows.exited):
+            if not self._owns_stale(int(row)):
+                rows.link[row] = -1
+                continue
             alerts.append(stale_alert(rows.vid[row], self._name(int(rows.link[row])), now,
                                          float(age[row]), cfg.stale_after_s))  # fmt: skip
             rows.link[row] = -1
@@ -249,6 +280,17 @@ class Monitor:
         alerts += self._judge(fresh, now)
         rows.sample_new[fresh] = False
         return self.book.observe(alerts, now)
+
+    def _owns_stale(self, row: int) -> bool:
+        """Whether a vehicle gone quiet is this monitor's case: the link it was last inside,
+        else the link its state claims, is one this monitor judges (a vehicle in no link that
+        claims none: only a monitor of every link)."""
+        if self.owned is None:
+            return True
+        rows = self._rows
+        link = self._name(int(rows.link[row]))
+        state = rows.states[row]
+        return (link or (state.link if state is not None else "")) in self.owned
 
     def _assign(self, x_ecef: FloatArray, claim: IntArray) -> IntArray:
         """The link (position) each vehicle is judged in, -1 for none: its claimed link if it
@@ -307,7 +349,7 @@ class Monitor:
         )
         alerts += self._motion(fresh, x, v, dt, inside, lk, p, pairs_carried, now)
         alerts.sort(key=lambda item: item[0])
-        out = [a for _, a in alerts]
+        out = [a for _, a in alerts if self._judges(a.link)]
         out += self._rogues(fresh, pos, now)
         return out
 
@@ -357,7 +399,7 @@ class Monitor:
     ) -> list[tuple[tuple[int, int, int, int], Alert]]:
         """One (t, p, u) sample per new state of a vehicle inside a link; judge its window."""
         rows = self._rows
-        new = rows.sample_new[fresh[inside]]
+        new = rows.sample_new[fresh[inside]] & self._owned_pos[lk]
         if not new.any():
             return []
         k = np.flatnonzero(new)
@@ -377,7 +419,10 @@ class Monitor:
         same = (rows.ok_link[r] == lid_interned) & (now - rows.ok_time[r] <= cfg.forget_after_s)
         ok = same.copy()
         alerts = []
-        for k in np.flatnonzero(~same):
+        # inside another shard's link: its owner judges the entry; for this monitor it is
+        # authorised there (so a hand-over from it into an owned link is no rogue entry)
+        ok |= ~self._owned_pos[pos[inside]]
+        for k in np.flatnonzero(~ok):
             row = int(r[k])
             lid = self._ids[int(pos[inside][k])]
             prev_link = int(rows.ok_link[row])

@@ -285,9 +285,8 @@ class Adapter:
 
 def _finite_guidance(g: Guidance) -> bool:
     return all(
-        math.isfinite(v)
-        for v in (*g.accel_ned_mps2, *g.vel_ned_mps, g.speed_mps, g.course_deg, g.turn_rate_rps,
-                  g.climb_mps, g.alt_m, g.lat_deg, g.lon_deg, g.lead_s)
+        map(math.isfinite, (*g.accel_ned_mps2, *g.vel_ned_mps, g.speed_mps, g.course_deg,
+                            g.turn_rate_rps, g.climb_mps, g.alt_m, g.lat_deg, g.lon_deg, g.lead_s))
     )  # fmt: skip
 
 

@@ -194,7 +194,7 @@ class MavlinkLink:
             mav.buf_index = 0
             mav.expected_length = mavlink.HEADER_LEN_V1 + 2
         try:
-            msgs = self.mav.parse_buffer(data) or []
+            msgs = self._parse(data)
         except Exception as exc:  # pymavlink raises many types on garbage: never crash on it
             self.store.bad_frames += 1
             log.debug("unparseable bytes: %s", exc)
@@ -209,6 +209,20 @@ class MavlinkLink:
             self._sync_signing_clock()
         if not self._fixed_sysid and self.store.target is not None:
             self.mav.srcSystem = self.store.target[0]
+
+    def _parse(self, data: bytes) -> list[Any]:
+        """``parse_buffer`` of pymavlink, without its last call on an empty buffer (which
+        finds nothing there and changes nothing under robust parsing): a datagram usually
+        holds one frame, and that call was a tenth of its decoding."""
+        mav = self.mav
+        msgs = []
+        msg = mav.parse_char(data)
+        while msg is not None:
+            msgs.append(msg)
+            if mav.buf_len() == 0:
+                break
+            msg = mav.parse_char(b"")
+        return msgs
 
     def _signed_ok(self, msg: Any) -> bool:
         """The signature check of one decoded frame (BAD_DATA passes: the decoder counts it)."""

@@ -159,7 +159,7 @@ def _reason_of(before: ExecutorState, after: ExecutorState) -> str:
     if to is Phase.ENTERING:
         return f"telemetry, armed, route {','.join(after.route)}, protocol for {after.link_id}"
     if to is Phase.FOLLOWING and before.phase is Phase.TRANSITION:
-        return f"inside {after.link_id} only (left {before.link_id})"
+        return f"inside {after.link_id} only (left {before.from_link_id})"
     if to is Phase.FOLLOWING:
         return f"inside the tube of {after.link_id}"
     if to is Phase.TRANSITION:

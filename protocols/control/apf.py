@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import importlib.util
 import math
+from collections.abc import Sequence
 from typing import Literal, cast
 
 import numpy as np
@@ -203,7 +204,9 @@ def acceleration_for(
         Own position (m) and velocity (m/s) in the link frame.
     q_neighbours_m : array_like, shape (k, 3)
         Positions of the other vehicles it senses, m (any k >= 0; those at or beyond r*
-        contribute 0; an entry equal to ``q_m`` contributes 0).
+        contribute 0; an entry equal to ``q_m`` contributes 0). Given all three as tuples of
+        floats (an executor's step) and up to :data:`FEW_NEIGHBOURS`, no array is made on
+        the way in: the same float evaluation, the same u.
     link : Link
 
     Returns
@@ -211,11 +214,19 @@ def acceleration_for(
     ndarray, shape (3,)
         u, m/s^2.
     """
+    if (
+        isinstance(q_m, tuple)
+        and isinstance(p_mps, tuple)
+        and isinstance(q_neighbours_m, tuple)
+        and len(q_neighbours_m) <= FEW_NEIGHBOURS
+        and len(q_m) == len(p_mps) == 3
+    ):  # an executor's step: floats in, no array to make (each costs about a microsecond)
+        return _one_vehicle(q_m, p_mps, q_neighbours_m, link, gradient)
     q = np.asarray(q_m, dtype=np.float64).reshape(3)
     p = np.asarray(p_mps, dtype=np.float64).reshape(3)
     nb = np.asarray(q_neighbours_m, dtype=np.float64).reshape(-1, 3)
     if nb.shape[0] <= FEW_NEIGHBOURS:
-        return _one_vehicle(q, p, nb, link, gradient)
+        return _one_vehicle(q.tolist(), p.tolist(), nb.tolist(), link, gradient)
     d = q - nb
     w = pair_weight(np.einsum("ik,ik->i", d, d), link, gradient)
     return _law(-(w @ d), q, p, link)
@@ -228,16 +239,20 @@ float version)."""
 
 
 def _one_vehicle(
-    q: FloatArray, p: FloatArray, nb: FloatArray, link: Link, gradient: Gradient
+    q: Sequence[float],
+    p: Sequence[float],
+    nb: Sequence[Sequence[float]],
+    link: Link,
+    gradient: Gradient,
 ) -> FloatArray:
     """The law of :func:`acceleration_for` on Python floats (NaN propagates as in numpy)."""
     if gradient not in ("true", "printed"):
         raise ValueError(f"gradient must be 'true' or 'printed', got {gradient!r}")
     printed = gradient == "printed"
     eps, d_hat = link.eps, link.d_hat_m
-    qx, qy, qz = q.tolist()
+    qx, qy, qz = (float(v) for v in q)
     ux = uy = uz = 0.0
-    for x, y, z in nb.tolist():
+    for x, y, z in nb:
         dx, dy, dz = qx - x, qy - y, qz - z
         r2 = dx * dx + dy * dy + dz * dz
         s = math.sqrt(1.0 + eps * r2)
@@ -250,16 +265,19 @@ def _one_vehicle(
         ux -= w * dx
         uy -= w * dy
         uz -= w * dz
-    offsets = link.wall_offsets_m.tolist()
-    for (nx, ny, nz), b in zip(link.wall_unit_normals.tolist(), offsets, strict=True):
-        x = b - (qx * nx + qy * ny + qz * nz) - link.d_hat_b_m  # d_in - d_hat_b
+    # the walls' unit normals and offsets as Link.wall_unit_normals / wall_offsets_m give
+    # them, bit for bit (np.linalg.norm over a row sums left to right), without their arrays
+    for (ax, ay, az), b_m in zip(link.walls.A.tolist(), link.walls.b_m.tolist(), strict=True):
+        norm = math.sqrt(ax * ax + ay * ay + az * az)
+        nx, ny, nz = ax / norm, ay / norm, az / norm
+        x = b_m / norm - (qx * nx + qy * ny + qz * nz) - link.d_hat_b_m  # d_in - d_hat_b
         if x < 0.0 or x != x:
             t = math.tanh(x)
             ux += t * nx
             uy += t * ny
             uz += t * nz
     vx, vy, vz = link.v_hat_mps.tolist()
-    px, py, pz = p.tolist()
+    px, py, pz = (float(v) for v in p)
     k = link.K_per_s
     return np.array([ux - k * (px - vx), uy - k * (py - vy), uz - k * (pz - vz)])
 

@@ -19,12 +19,12 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-from scipy.optimize import linprog
 
 from protocols.control.apf import acceleration
 from protocols.control.energy import hamiltonian_parts
 from protocols.control.potentials import Gradient, wall_distances_m
 from protocols.document.link import FloatArray, Link
+from protocols.document.lp import linprog
 
 Field = Callable[[FloatArray, FloatArray], FloatArray]
 

@@ -13,10 +13,10 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from scipy.optimize import linprog
 
 from protocols.document.frames import link_to_link, link_to_link_affine
 from protocols.document.link import FloatArray, Link
+from protocols.document.lp import linprog
 from protocols.errors import Problem
 
 __all__ = [

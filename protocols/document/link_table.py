@@ -24,12 +24,12 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.optimize import linprog
 from scipy.spatial import cKDTree
 
 from protocols.document.frames import LinkFrame, _ecef_from_ned, _frame
 from protocols.document.geometry import tube_halfspaces
 from protocols.document.link import FloatArray, Link
+from protocols.document.lp import linprog
 
 IntArray = np.ndarray[Any, np.dtype[np.intp]]
 BoolArray = np.ndarray[Any, np.dtype[np.bool_]]

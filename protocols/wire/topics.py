@@ -66,6 +66,16 @@ ROUTE_COMMAND = Topic("ground/route/{}")
 #: ``skylane/<net>/ground/alive``: the ground's liveliness token (executors see it go and
 #: come back: a ground outage, then a late-joiner resynchronisation)
 GROUND_ALIVE = Topic("ground/alive")
+#: ``skylane/<net>/state/<tile>/<cell>/<vehicle>``: a vehicle's published state, keyed by
+#: where it is (protocols/wire/cells.py: the tile and cell chunks of its position), so that
+#: a subscriber names only the neighbourhood it needs. Publishers also put the legacy
+#: :data:`STATE` key for one release.
+CELL_STATE = Topic("state/{}/{}/{}")
+#: ``skylane/<net>/ground/link/<link>``: the liveliness token of the ground shard that owns
+#: ``link`` (held while the shard runs; executors watch the links of their route)
+GROUND_LINK = Topic("ground/link/{}")
+#: ``skylane/<net>/ground/stats/<shard>``: a ground shard's load, a JSON object each second
+GROUND_STATS = Topic("ground/stats/{}")
 
 protocol_key, protocols_selector = PROTOCOL.key, PROTOCOL.selector
 certificate_key, certificates_selector = CERTIFICATE.key, CERTIFICATE.selector
@@ -76,6 +86,31 @@ alert_key, alerts_selector = ALERT.key, ALERT.selector
 alive_key, alives_selector = ALIVE.key, ALIVE.selector
 swap_key, swaps_selector = SWAP.key, SWAP.selector
 route_command_key, route_commands_selector = ROUTE_COMMAND.key, ROUTE_COMMAND.selector
+ground_link_key, ground_links_selector = GROUND_LINK.key, GROUND_LINK.selector
+ground_stats_key, ground_stats_selector = GROUND_STATS.key, GROUND_STATS.selector
+
+
+def cell_state_key(net: str, tile: str, cell: str, vehicle: str) -> str:
+    """``skylane/<net>/state/<tile>/<cell>/<vehicle>`` from the chunks of
+    :func:`protocols.wire.cells.tile_chunk` and :func:`~protocols.wire.cells.cell_chunk`."""
+    return CELL_STATE.key(net, tile, cell, vehicle)
+
+
+def cell_states_selector(net: str, tile: str, cell: str) -> str:
+    """``skylane/<net>/state/<tile>/<cell>/*``: every vehicle's state in one cell (an
+    executor declares one subscriber per cell of its neighbourhood)."""
+    return CELL_STATE.key(net, tile, cell, "*")
+
+
+def tile_states_selector(net: str, tile: str) -> str:
+    """``skylane/<net>/state/<tile>/*/*``: every vehicle's state in one tile (a ground
+    shard's subscription, one per tile its links can reach)."""
+    return CELL_STATE.key(net, tile, "*", "*")
+
+
+def cell_states_all_selector(net: str) -> str:
+    """``skylane/<net>/state/*/*/*``: every cell-keyed state of the network (a recorder's)."""
+    return CELL_STATE.selector(net)
 
 
 def last_segment(key: str, index: int) -> str:

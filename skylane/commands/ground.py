@@ -17,16 +17,18 @@ import click
 import zenoh
 
 from ground.certificates import Certificates
+from ground.monitor import MonitorConfig
 from ground.network import load_network_file, load_routes
+from ground.shard import Shard, shard_of
 from ground.station import GroundStation, estimate_lambda_s
-from ground.zenoh_io import GroundNode, open_session, send_route, send_swap
+from ground.zenoh_io import GroundNode, claim_links, open_session, send_route, send_swap
 from protocols import Problem, ProtocolRejected, load_link
 from protocols.wire.keys import load_private_key
 from protocols.wire.signing import Signer
 from protocols.wire.zenoh_config import ZenohSettings, build_config, config_endpoints
 from skylane.certificate.options import certificate_option
 from skylane.commands.ground_security import zenoh_security
-from skylane.commands.journal import open_journal
+from skylane.commands.journal import default_journal_path, open_journal
 from skylane.commands.options import (
     DEFAULT_ZENOH_ENDPOINT,
     CommandError,
@@ -41,6 +43,22 @@ from skylane.commands.web import serve_station, web_options
 
 log = logging.getLogger("skylane.ground")
 RELOAD_POLL_S = 1.0
+#: the monitor's default state rate per vehicle (docs/deploy.md "Sharding the ground": with
+#: stale_after_s 0.5 s a state every 0.2 s leaves room for one lost state, the malfunction
+#: test's 1 s hold sees 5 samples, and a C1-C3 breach is sampled within 0.2 s)
+DEFAULT_MONITOR_RATE_HZ = 5.0
+
+
+def _link_ids(values: tuple[str, ...]) -> list[str]:
+    """``--links L1,L2 --links L3`` (or a TOML list) as one list of ids."""
+    return [x.strip() for v in values for x in v.split(",") if x.strip()]
+
+
+def monitor_config_for(rate_hz: float) -> MonitorConfig:
+    """The monitor's thresholds at ``rate_hz`` states per vehicle: a vehicle is stale after
+    2.5 state periods, never less than the default 0.5 s."""
+    stale = MonitorConfig().stale_after_s
+    return MonitorConfig(stale_after_s=max(stale, 2.5 / rate_hz) if rate_hz > 0 else stale)
 
 
 def _zenoh_config_option(what: str) -> Callable[[F], F]:
@@ -118,9 +136,43 @@ def _shown_endpoints(settings: ZenohSettings) -> tuple[tuple[str, ...], tuple[st
     help="The ground's journal (SQLite): every protocol version, route, admission, alert and "
     "operator action is recorded there before it is acted on, and a ground started on it "
     "resumes (docs/reliability.md). Default: $SKYLANE_STATE_DIR (else "
-    "~/.local/state/skylane)/<net>-<hash of the network file's path>.journal, printed at start.",
+    "~/.local/state/skylane)/<net>-<hash of the network file's path>.journal (with --links or "
+    "--name: <net>-<shard name>-<hash>.journal), printed at start.",
 )
 @click.option("--no-journal", is_flag=True, help="Keep nothing: a restart starts afresh.")
+@click.option(
+    "--links",
+    "links",
+    multiple=True,
+    metavar="L1,L2,...",
+    help="Serve only these links of the network (a ground shard: their protocols, admission "
+    "and monitor; repeatable). Default: every link. Each link is served by one shard: a "
+    "shard started for a link another one serves exits with status 2 (docs/deploy.md).",
+)
+@click.option(
+    "--name",
+    "shard_name",
+    default=None,
+    metavar="NAME",
+    help="The shard's name, in ground/stats/<NAME> and its default journal's file name. "
+    "Default: the first of --links, or 'ground' without --links.",
+)
+@shown(
+    "--monitor-rate-hz",
+    default=DEFAULT_MONITOR_RATE_HZ,
+    type=click.FloatRange(0.0, 100.0),
+    help="At most this many states per vehicle per second into the monitor (0: every "
+    "state); executors keep their full neighbour rate. Below 5 Hz the stale threshold "
+    "grows to 2.5 state periods.",
+)
+@click.option(
+    "--legacy-states/--no-legacy-states",
+    default=True,
+    show_default=True,
+    help="Also hear states on the legacy skylane/<net>/vehicle/*/state key (older "
+    "executors; one release). Off where every publisher puts cell keys: a shard then "
+    "receives only its tiles' states.",
+)
 @click.option("--no-view", is_flag=True, help="No live terminal view; log lines only.")
 @web_options("the ground's live picture (links, aircraft, alerts)")
 @shown(
@@ -151,18 +203,24 @@ def ground(
     lambda_trials: int,
     tick_s: float,
     admission: str,
+    links: tuple[str, ...],
+    shard_name: str | None,
+    monitor_rate_hz: float,
+    legacy_states: bool,
     **web: Any,
 ) -> None:
     """Run the ground station: broadcast the network's protocols and routes, admit vehicles
     into links (M per T, Prop. 3), and monitor every vehicle's state, publishing alerts.
 
-    Stop it with Ctrl-C (SIGINT) or SIGTERM.
+    With --links it is one shard of the network's ground: it serves those links only, and
+    others serve the rest (docs/deploy.md). Stop it with Ctrl-C (SIGINT) or SIGTERM.
     """
     if ctx.invoked_subcommand is not None:
         return
     if network_path is None:
         raise CommandError("ground: --network FILE is required (see skylane ground --help)")
     network = load_network_file(network_path)
+    shard = shard_of(network, _link_ids(links), shard_name)
     routes = load_routes(routes_path, network) if routes_path is not None else {}
     signer = Signer(load_private_key(key_path)) if key_path is not None else None
     certificates = Certificates.load(certificate_paths, network) if certificate_paths else None
@@ -170,24 +228,32 @@ def ground(
         zenoh_connect, zenoh_listen, zenoh_config, default_listen=(DEFAULT_ZENOH_ENDPOINT,)
     )
     listen, connect = _shown_endpoints(settings)
-    journal = open_journal(journal_path, no_journal, network_path, network.name)
-    with journal, open_session(settings) as session:
-        _run(
-            network_path,
-            network,
-            routes=routes,
-            session=session,
-            listen=listen,
-            connect=connect,
-            view=not no_view,
-            lambda_trials=lambda_trials,
-            tick_s=tick_s,
-            signer=signer,
-            journal=None if isinstance(journal, contextlib.nullcontext) else journal,
-            web=web,
-            certificates=certificates,
-            admission=admission,
-        )
+    if journal_path is None and not no_journal and (links or shard_name):
+        # two shards on one machine never share a journal: the shard's name is in the file's
+        journal_path = default_journal_path(network_path, f"{network.name}-{shard.name}")
+    with open_session(settings) as session:
+        claim_links(session, network.name, shard.links)  # before anything is estimated
+        journal = open_journal(journal_path, no_journal, network_path, network.name)
+        with journal:
+            _run(
+                network_path,
+                network,
+                routes=routes,
+                session=session,
+                listen=listen,
+                connect=connect,
+                view=not no_view,
+                lambda_trials=lambda_trials,
+                tick_s=tick_s,
+                signer=signer,
+                journal=None if isinstance(journal, contextlib.nullcontext) else journal,
+                web=web,
+                certificates=certificates,
+                admission=admission,
+                shard=shard,
+                monitor_rate_hz=monitor_rate_hz,
+                legacy_states=legacy_states,
+            )
 
 
 def _run(
@@ -206,6 +272,9 @@ def _run(
     web: dict[str, Any] | None = None,
     certificates: Certificates | None = None,
     admission: str = "fixed",
+    shard: Shard | None = None,
+    monitor_rate_hz: float = DEFAULT_MONITOR_RATE_HZ,
+    legacy_states: bool = True,
 ) -> None:
     import os
 
@@ -215,7 +284,8 @@ def _run(
         signal.signal(sig, lambda *_: stop.set())
     if hasattr(signal, "SIGHUP"):
         signal.signal(signal.SIGHUP, lambda *_: reload_now.set())
-    click.echo(f"skylane ground: estimating lambda for {len(network.links)} link(s)...", err=True)
+    n_links = len(shard.links) if shard is not None else len(network.links)
+    click.echo(f"skylane ground: estimating lambda for {n_links} link(s)...", err=True)
     station = GroundStation(
         network,
         clock=time.time,
@@ -223,9 +293,12 @@ def _run(
         lambda_for=partial(estimate_lambda_s, trials=lambda_trials),
         signer=signer,
         journal=journal,
-        start_doc={"pid": os.getpid(), "journal": str(getattr(journal, "path", ""))},
+        start_doc={"pid": os.getpid(), "journal": str(getattr(journal, "path", "")),
+                   "shard": shard.name if shard else "ground"},
         admission=admission,
-    )
+        shard=shard,
+        monitor_config=monitor_config_for(monitor_rate_hz),
+    )  # fmt: skip
     if admission == "adaptive":
         click.echo("skylane ground: adaptive admission (docs/admission.md)", err=True)
     if journal is None:
@@ -247,9 +320,15 @@ def _run(
     endpoints = " ".join([f"listen {e}" for e in listen] + [f"connect {e}" for e in connect])
     mtime = _mtime(network_path)
     last_poll = time.monotonic()
-    with GroundNode(station, session, certificates) as node, serve_station(station, **(web or {})):
+    # the tokens were listened for at start (claim_links); one more look before declaring
+    node = GroundNode(station, session, certificates, period_s=tick_s, claim_window_s=0.0,
+                      monitor_rate_hz=monitor_rate_hz, legacy_states=legacy_states)  # fmt: skip
+    with node, serve_station(station, **(web or {})):
+        rate = f"{monitor_rate_hz:g} Hz per vehicle" if monitor_rate_hz else "every state"
         click.echo(
-            f"skylane ground: serving {network.name} ({', '.join(network.links)}) on {endpoints}",
+            f"skylane ground: shard {node.shard.name} serving {network.name} "
+            f"({', '.join(node.shard.links)}) on {endpoints}; monitor {rate}"
+            f"{', legacy state key too' if legacy_states else ''}",
             err=True,
         )
         live: Any = contextlib.nullcontext()

@@ -4,8 +4,9 @@ It is what a non-cooperative operator would run: pymavlink commands to its own a
 (GUIDED_CHANGE_SPEED and GUIDED_CHANGE_HEADING, every half simulated second) and nothing of
 skylane's protocol: it never asks for admission and never reads a protocol. It does
 broadcast where it is (a Remote-ID-like ``skylane.state/1`` on Zenoh, as every aircraft in
-the network must), which is how the ground's monitor can call it a rogue; the executors
-sense it through the SITL's ADS-B like any other traffic.
+the network must, on the key of the cell it is in and, for one release, on the legacy
+``vehicle/<id>/state`` key: docs/wire.md), which is how the ground's monitor can call it a
+rogue; the executors sense it through the SITL's ADS-B and, near it, those states.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from ground.zenoh_io import open_session
 from protocols.wire import topics
+from protocols.wire.cells import state_key_at
 from protocols.wire.state import VehicleState
 from protocols.wire.zenoh_config import ZenohSettings
 from skylane.demo.clock import SharedClock
@@ -140,7 +142,11 @@ def rogue_main(run_dir: Path) -> None:
                 final = not ap.armed and seq > 0 and not exited
                 if (ap.armed or final) and ap.pos is not None and now >= next_pub:
                     next_pub, exited = now + STATE_PERIOD_S, final
-                    pub.put(_state(plan, ap, clock.now_unix_s(), seq, final).encode())
+                    state = _state(plan, ap, clock.now_unix_s(), seq, final)
+                    payload = state.encode()
+                    key = state_key_at(plan.network, rogue.vehicle, state.lat_deg, state.lon_deg)
+                    session.put(key, payload)  # where it is (the cell changes as it flies)
+                    pub.put(payload)  # the legacy key, for one release
                     seq += 1
         finally:
             pub.undeclare()

@@ -119,8 +119,16 @@ def test_onboard_wheel_alone_flies_an_emulated_arduplane(
         with skylane_process(*sitl_args, **pipes) as sitl_proc:
             onboard = subprocess.Popen(onboard_cmd, env=_lean_env(), cwd=tmp_path, **pipes)  # type: ignore[call-overload]
             try:
-                wait_for(lambda: onboard.poll() is not None or relay.accepted() >= 20, 60,
-                         lambda: f"20 GUIDED commands accepted ({dict(relay.acks)})")  # fmt: skip
+                try:
+                    wait_for(
+                        lambda: onboard.poll() is not None or relay.accepted() >= 20,
+                        60,
+                        lambda: f"20 GUIDED commands accepted ({dict(relay.acks)})",
+                    )
+                except AssertionError as exc:  # say what the executor said
+                    onboard.kill()
+                    said = onboard.communicate(timeout=10)[1][-3000:]
+                    raise AssertionError(f"{exc}\nthe executor said:\n{said}") from None
                 assert onboard.poll() is None, onboard.communicate(timeout=10)[1][-2000:]
                 times["flight"] = time.monotonic() - t0
                 assert stop(onboard) == 0  # SIGTERM: hands back and exits cleanly

@@ -284,9 +284,12 @@ def test_a_vehicle_cannot_publish_protocols_or_routes(
         return bool(inbox.items)
 
     wait_for(probe, what="uav2's subscription to reach the ground")
-    # positive control: uav1's state goes through the ground to uav2
+    cell_key = f"skylane/{NET}/state/5174_-11126/82787_-178015/uav1"  # its cell's key
+    # positive control: uav1's state goes through the ground to uav2, on both keys
     uav1.put(state_key, b"state-1")
-    wait_for(lambda: b"state-1" in inbox.payloads(), what="uav1's state at uav2")
+    uav1.put(cell_key, b"cell-state-1")
+    wait_for(lambda: b"cell-state-1" in inbox.payloads(), what="uav1's states at uav2")
+    assert b"state-1" in inbox.payloads()
     forged = {
         link_key: b"forged-protocol",
         f"skylane/{NET}/link/X/protocol": b"forged-new-link",
@@ -294,6 +297,8 @@ def test_a_vehicle_cannot_publish_protocols_or_routes(
         f"skylane/{NET}/route/Y": b"forged-route",
         f"skylane/{NET}/**": b"forged-wildcard",  # a wildcard put, which a deny rule misses
         f"skylane/{NET}/vehicle/uav2/state": b"forged-state",  # posing as another vehicle
+        f"skylane/{NET}/state/5174_-11126/82787_-178015/uav2": b"forged-cell-state",
+        f"skylane/{NET}/state/5174_-11126/82787_-178015/*": b"forged-cell-wildcard",
         f"skylane/{NET}/alert/stale/uav2": b"forged-alert",
     }
     for key, payload in forged.items():
@@ -473,6 +478,21 @@ def test_a_vehicle_cannot_pose_as_another_in_liveliness(ground: Ground, uav1: An
     finally:
         own.undeclare()
         forged.undeclare()
+
+
+def test_a_vehicle_sees_which_ground_shards_are_up(ground: Ground, uav1: Any) -> None:
+    """The executor's ground watch (onboard.ground_watch) asks for the liveliness history of
+    ``ground/link/*``: the ACL lets a vehicle ask that, as it lets it ask ``alive/*``."""
+    served: list[str] = []
+
+    def seen() -> bool:
+        replies = uav1.liveliness().get(f"skylane/{NET}/ground/link/*", timeout=2.0)
+        served[:] = sorted(str(r.ok.key_expr) for r in replies if r.ok)
+        return bool(served)
+
+    wait_for(seen, what="the ground's link tokens at uav1")
+    links = [lk["link"] for lk in json.loads(NETWORK_FILE.read_text())["links"]]
+    assert served == sorted(f"skylane/{NET}/ground/link/{lk}" for lk in links)
 
 
 def test_a_vehicle_may_still_ask_for_admission(ground: Ground, uav1: Any) -> None:

@@ -246,3 +246,13 @@ def test_samples_keep_10_hz_on_jittery_20_hz_steps() -> None:
                  sent=False)  # fmt: skip
     samples = [r for r in records if isinstance(r, str) and '"kind":"sample"' in r]
     assert 99 <= len(samples) <= 101
+
+
+def test_the_reason_of_leaving_a_junction_names_the_link_left() -> None:
+    """TRANSITION -> FOLLOWING: the state already flies the new link (``link_id``); the link
+    left is the transition's ``from_link_id``."""
+    from onboard.flightlog.recorder import _reason_of
+
+    before = ExecutorState(phase=Phase.TRANSITION, link_id="E1", from_link_id="W1")
+    after = ExecutorState(phase=Phase.FOLLOWING, link_id="E1")
+    assert _reason_of(before, after) == "inside E1 only (left W1)"

@@ -12,6 +12,7 @@ import zenoh
 
 from onboard.types import Alert
 from onboard.zenoh_io import ZenohIO, parse_route, session_config
+from protocols.wire.cells import state_key_at
 from protocols.wire.state import VehicleState
 from protocols.wire.zenoh_config import ZenohSettings
 from tests.kit.waiting import wait_for
@@ -52,13 +53,13 @@ def test_late_joiner_gets_protocol_and_route_and_exchanges_states(  # type: igno
     port = free_port()
     ground = zenoh.open(ground_config(port))
     doc = make_doc(network=NET)
-    states: list[bytes] = []
+    states: list[tuple[str, bytes]] = []
     alerts: list[tuple[str, bytes]] = []
     lock = threading.Lock()
 
     def on_state(sample: Any) -> None:
         with lock:
-            states.append(sample.payload.to_bytes())
+            states.append((str(sample.key_expr), sample.payload.to_bytes()))
 
     def on_alert(sample: Any) -> None:
         with lock:
@@ -75,6 +76,7 @@ def test_late_joiner_gets_protocol_and_route_and_exchanges_states(  # type: igno
         ground.declare_queryable(f"skylane/{NET}/link/L1/protocol", answer),
         ground.declare_queryable(f"skylane/{NET}/route/uav1", answer),
         ground.declare_subscriber(f"skylane/{NET}/vehicle/uav1/state", on_state),
+        ground.declare_subscriber(f"skylane/{NET}/state/*/*/uav1", on_state),
         ground.declare_subscriber(f"skylane/{NET}/alert/**", on_alert),
     ]
     try:
@@ -99,10 +101,16 @@ def test_late_joiner_gets_protocol_and_route_and_exchanges_states(  # type: igno
             ground.put(
                 f"skylane/{NET}/link/L1/protocol", json.dumps(make_doc(network=NET, version=2))
             )
-            # a neighbour's state, our own echo (ignored) and garbage (ignored)
-            ground.put(f"skylane/{NET}/vehicle/uav2/state", _state("uav2").encode())
-            ground.put(f"skylane/{NET}/vehicle/uav1/state", _state("uav1").encode())
-            ground.put(f"skylane/{NET}/vehicle/uav3/state", b"{not json")
+            # own state out (on its cell key and the legacy key); it subscribes its cells
+            zio.publish_state(_state("uav1", seq=4))
+            wait_for(lambda: len(states) == 2, 10.0, "own state on both keys")
+            # a neighbour's state in its cell, our own echo (ignored), garbage (ignored)
+            # and a state on the legacy key (no longer subscribed by an executor)
+            here = state_key_at(NET, "{}", 40.0, -86.0)
+            ground.put(f"skylane/{NET}/vehicle/uav4/state", _state("uav4").encode())
+            ground.put(here.format("uav1"), _state("uav1").encode())
+            ground.put(here.format("uav3"), b"{not json")
+            ground.put(here.format("uav2"), _state("uav2").encode())
 
             def newer() -> bool:
                 offers, neighbours, _, _ = zio.drain()
@@ -119,9 +127,16 @@ def test_late_joiner_gets_protocol_and_route_and_exchanges_states(  # type: igno
             # own state and alerts reach the ground; the liveliness token is visible
             zio.publish_state(_state("uav1", seq=5))
             zio.publish_alert(Alert(3.0, "pilot", "mode changed to FBWA"))
-            wait_for(lambda: states and alerts, 10.0, "states and alerts")
+
+            def fifth() -> list[str]:
+                with lock:
+                    return [k for k, b in states if json.loads(b)["seq"] == 5]
+
+            wait_for(lambda: len(fifth()) == 2 and alerts, 10.0, "states and alerts")
+            assert sorted(fifth()) == sorted(
+                [here.format("uav1"), f"skylane/{NET}/vehicle/uav1/state"]
+            )
             with lock:
-                assert json.loads(states[-1])["seq"] == 5
                 key, body = alerts[-1]
             assert key == f"skylane/{NET}/alert/pilot/uav1"
             assert json.loads(body)["reason"] == "mode changed to FBWA"
@@ -205,6 +220,7 @@ def test_two_vehicles_connected_only_to_the_ground_see_each_others_states(  # ty
 
             def heard() -> bool:
                 one.publish_state(_state("uav1", seq=len(seen)))
+                two.follow(40.0, -86.0)  # subscribes the cells around it
                 _, neighbours, _, _ = two.drain()
                 seen.extend(n.key for n in neighbours)
                 return bool(seen)

@@ -16,6 +16,20 @@ def test_keys_follow_design_md_section_4() -> None:
     assert topics.alive_key("n", "uav1") == "skylane/n/alive/uav1"
 
 
+def test_neighbourhood_and_shard_keys() -> None:
+    # issue 16: states keyed by where the vehicle is (protocols/wire/cells.py), shards' tokens
+    assert (
+        topics.cell_state_key("n", "5_-7", "80_-112", "uav1") == "skylane/n/state/5_-7/80_-112/uav1"
+    )
+    assert topics.cell_states_selector("n", "5_-7", "80_-112") == "skylane/n/state/5_-7/80_-112/*"
+    assert topics.tile_states_selector("n", "5_-7") == "skylane/n/state/5_-7/*/*"
+    assert topics.cell_states_all_selector("n") == "skylane/n/state/*/*/*"
+    assert topics.ground_link_key("n", "L1") == "skylane/n/ground/link/L1"
+    assert topics.ground_links_selector("n") == "skylane/n/ground/link/*"
+    assert topics.ground_stats_key("n", "east") == "skylane/n/ground/stats/east"
+    assert topics.GROUND_ALIVE.key("n") == "skylane/n/ground/alive"  # kept for one release
+
+
 def test_zenoh_reason_drops_rust_locations_and_keeps_the_message() -> None:
     rust = (
         "Unable to connect to any of [Single(tcp/127.0.0.1:49031)]!  at "
