@@ -102,10 +102,14 @@ def test_onboard_wheel_alone_flies_an_emulated_arduplane(
         "skylane link needs the 'ground' extra: pip install 'skylane[ground]'"
     )
 
-    # the flight: an airborne ArduPlane inside the paper's link, heading along it
+    # the flight: an airborne ArduPlane inside the paper's link, heading along it. GUIDED
+    # loiters about the spawn point until the executor takes over; with the loiter radius at
+    # its maximum the plane holds its heading meanwhile (a slow start of the executor under
+    # load let the default radius carry it out of the tube: "FAILSAFE boundary ... 0.9 m")
     spawn = tmp_path / "spawn.json"
     spawn.write_text(json.dumps([{"lat_deg": 40.4237, "lon_deg": -86.92061, "alt_m": 200,
-                                  "heading_deg": 90}]))  # fmt: skip
+                                  "heading_deg": 90,
+                                  "params": {"WP_LOITER_RAD": 32767}}]))  # fmt: skip
     t0 = time.monotonic()
     with Relay() as relay:
         sitl_args = ["sitl", "--autopilot", "arduplane", "--home", "40.4237,-86.9212,180",
