@@ -27,6 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import zenoh  # noqa: E402
+from loopback import free_port  # noqa: E402
 
 from protocols.wire.state import VehicleState, decode  # noqa: E402
 
@@ -103,12 +104,11 @@ def main() -> None:
     ap.add_argument("--rate", type=float, default=5000.0, help="samples per second (5000)")
     ap.add_argument("--keys", type=int, default=16, help="subscribers / keys (16)")
     ap.add_argument("--seconds", type=float, default=5.0, help="publishing time (5)")
-    ap.add_argument("--port", type=int, default=27451, help="the subscriber's TCP port")
     args = ap.parse_args()
     sent = int(args.rate * args.seconds)
     results = {}
     for direct in (False, True):
-        n, per = measure(direct, args.rate, args.keys, args.seconds, args.port + int(direct))
+        n, per = measure(direct, args.rate, args.keys, args.seconds, free_port())
         name = "Callback(indirect=False)" if direct else "plain callable (a thread each)"
         results[direct] = per
         print(f"{name:32s} {n}/{sent} samples, {per * 1e6:.1f} us CPU per sample")

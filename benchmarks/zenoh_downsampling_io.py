@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import importlib.metadata
 import json
-import socket
 import sys
 import threading
 import time
@@ -27,15 +26,11 @@ import zenoh
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from loopback import free_port  # noqa: E402
+
 from protocols.wire.zenoh_config import ZenohSettings, build_config  # noqa: E402
 
 NET = "bench"
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def main() -> None:

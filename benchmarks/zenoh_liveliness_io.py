@@ -11,7 +11,6 @@ the end of open to the first answer (median, max). Run:
 from __future__ import annotations
 
 import argparse
-import socket
 import statistics
 import sys
 import time
@@ -22,15 +21,11 @@ import zenoh
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from loopback import free_port  # noqa: E402
+
 from protocols.wire.zenoh_config import ZenohSettings, build_config  # noqa: E402
 
 KEY = "skylane/bench/ground/link/L1"
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def main() -> None:

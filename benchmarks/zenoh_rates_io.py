@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import socket
 import subprocess
 import sys
 import threading
@@ -30,16 +29,12 @@ import zenoh
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from loopback import free_port  # noqa: E402
+
 from protocols.wire.state import VehicleState, decode  # noqa: E402
 from protocols.wire.zenoh_config import ZenohSettings, build_config  # noqa: E402
 
 NET = "bench"
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def config(mode: str, listen: list[str], connect: list[str]) -> zenoh.Config:

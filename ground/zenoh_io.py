@@ -178,6 +178,13 @@ class GroundNode:
         ents: list[Any] = []
         self._entities = ents
         try:
+            # routes first: Zenoh carries one session's declarations in order, so a late
+            # joiner that is answered its protocols can already get its route (declared
+            # after them, a get in between found no route queryable and ended at once)
+            ents += [
+                s.declare_queryable(topics.routes_selector(net), self._on_route_query),
+                s.declare_queryable(topics.route_commands_selector(net), self._on_route_command),
+            ]
             for lid in shard.links:
                 bound = (lid,)
                 ents += [
@@ -191,10 +198,6 @@ class GroundNode:
                     ents.append(s.declare_queryable(
                         topics.certificate_key(net, lid),
                         lambda q, b=bound: self._on_certificate_query(q, b)))  # fmt: skip
-            ents += [
-                s.declare_queryable(topics.routes_selector(net), self._on_route_query),
-                s.declare_queryable(topics.route_commands_selector(net), self._on_route_command),
-            ]
             tiles = [topics.tile_states_selector(net, tile_chunk(t)) for t in sorted(shard.tiles)]
             ents += [s.declare_subscriber(key, self._on_state) for key in tiles]
             if self.legacy_states:
