@@ -41,7 +41,7 @@ from protocols import load_link
 from protocols.document.frames import geodetic_to_link
 from protocols.document.geometry import inside_tube
 from protocols.document.link import Link
-from protocols.wire import topics
+from protocols.wire import cells, topics
 from tests.kit.waiting import wait_for
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -400,9 +400,40 @@ def check_no_failsafe_and_refusals_reported(flight: Flight) -> None:
         assert not refused, refused  # the adapters clamp into what the firmware accepts
 
 
+def _pair_distances_m(flight: Flight) -> dict[tuple[str, str], tuple[float, float]]:
+    """(least, largest) distance of every pair while both fly the link (as check_separation)."""
+    series = {f"v{ap.sysid}": ap.g.series() for ap in flight.aps}
+    out = {}
+    names = sorted(series)
+    for i, a in enumerate(names):
+        for b in names[i + 1 :]:
+            t_lo = max(flight.following_wall_s[a], flight.following_wall_s[b])
+            grid = np.arange(t_lo, flight.end_wall_s, 0.05)
+            pos = []
+            for name in (a, b):
+                t = np.array([s.wall_s for s in series[name]])
+                q = _enu(series[name], flight.link)
+                pos.append(np.stack([np.interp(grid, t, q[:, k]) for k in range(3)], axis=1))
+            d = np.linalg.norm(pos[0] - pos[1], axis=1) if grid.size else np.array([math.inf])
+            out[(a, b)] = out[(b, a)] = (float(d.min()), float(d.max()))
+    return out
+
+
 def check_neighbours_heard(flight: Flight) -> dict[str, dict[str, float]]:
-    """Every executor heard every other one over Zenoh while FOLLOWING, never so rarely that
-    it dropped out of its neighbour table (neighbour_log.check_heard); numbers in metrics."""
-    heard = check_heard({name: flight.end_logs[name] for name in flight.names()})
+    """Every executor heard over Zenoh, while FOLLOWING, every other one that came within its
+    neighbourhood radius R (the cells it subscribes to, issue 16; 10 m inside R, for the
+    telemetry's and the interpolation's slack), and one that stayed within R never so rarely
+    that it dropped out of its neighbour table (neighbour_log.check_heard); numbers in
+    metrics. A pair that never came within R + the hysteresis is not heard, by design."""
+    radius_m = cells.neighbourhood_radius_m([flight.link.r_star_m]) - 10.0
+    dist = _pair_distances_m(flight)
+    names = flight.names()
+    in_range = {
+        a: {b: dist[(a, b)][1] <= radius_m for b in names if b != a and dist[(a, b)][0] <= radius_m}
+        for a in names
+    }
+    flight.metrics["pairs_m"] = {f"{a}_{b}": list(v) for (a, b), v in dist.items() if a < b}
+    print(f"pairs (least, largest m) {flight.metrics['pairs_m']}; R {radius_m + 10.0:.0f} m")
+    heard = check_heard({name: flight.end_logs[name] for name in names}, in_range=in_range)
     flight.metrics["heard"] = {f"{n}_{k}": v for n, m in heard.items() for k, v in m.items()}
     return heard

@@ -40,24 +40,38 @@ def neighbours_heard(log: str, name: str) -> list[dict[str, tuple[int, float, fl
     ]
 
 
-def check_heard(logs: dict[str, str], source: str = "zenoh") -> dict[str, dict[str, float]]:
+def check_heard(
+    logs: dict[str, str],
+    source: str = "zenoh",
+    in_range: dict[str, dict[str, bool]] | None = None,
+) -> dict[str, dict[str, float]]:
     """Assert that every executor (``logs``: name -> its log so far) heard every other one over
     ``source`` while FOLLOWING and had it in its neighbour table at MIN_SEEN_SHARE of its steps
     or more. Returns per vehicle the least count, the least share of steps with each
     neighbour in the table, the longest gap and the largest last age heard (executor s), and
-    the longest time between two of its steps (wall s)."""
+    the longest time between two of its steps (wall s).
+
+    ``in_range`` (name -> other -> always in range): with neighbourhood keys (issue 16) an
+    executor subscribes only to the cells within its radius R, so only the others that came
+    within R are asked for: heard, and in the table at MIN_SEEN_SHARE of the steps if they
+    stayed within R all along. None: every other one, always (all within R)."""
     out: dict[str, dict[str, float]] = {}
     problems = []
     for name, log in logs.items():
         lines = neighbours_heard(log, name)
-        others = [f"{source}:{n}" for n in logs if n != name]
-        last = lines[-1] if lines else {}
+        near = in_range.get(name, {}) if in_range is not None else {n: True for n in logs}
+        others = [f"{source}:{n}" for n in logs if n != name and n in near]
+        if not others:
+            continue
+        last: dict[str, tuple[int, float, float, int, int]] = {}
+        for line in lines:  # each neighbour's latest tally (one out of range drops out)
+            last.update(line)
         missing = [k for k in others if k not in last]
         if missing:
             problems.append(f"{name} never heard {missing} while FOLLOWING ({len(lines)} lines)")
             continue
         seen = {}
-        for k in others:
+        for k in (k for k in others if near[k.split(":", 1)[1]]):
             steps = sum(line[k][4] for line in lines if k in line)
             absent = sum(line[k][3] for line in lines if k in line)
             seen[k] = 1.0 - absent / steps if steps else 0.0
@@ -66,12 +80,12 @@ def check_heard(logs: dict[str, str], source: str = "zenoh") -> dict[str, dict[s
                      for m in _STEPS.findall(x)]  # fmt: skip
         out[name] = {
             "least_n": min(last[k][0] for k in others),
-            "seen_share": round(min(seen.values()), 3),
+            "seen_share": round(min(seen.values(), default=math.nan), 3),
             "max_gap_s": max(gaps.values()),
             "age_s": max(last[k][2] for k in others),
             "max_step_gap_wall_s": max(step_gaps, default=math.nan),
         }
-        if min(seen.values()) < MIN_SEEN_SHARE:
+        if seen and min(seen.values()) < MIN_SEEN_SHARE:
             problems.append(f"{name} had its neighbours in its table at only {seen} of steps")
     print(f"neighbours heard: {out}")
     assert not problems, "; ".join(problems)

@@ -99,4 +99,4 @@ def test_three_arduplanes_20_s_apart_keep_separation(planes: Flight) -> None:
                planes.aps]  # fmt: skip
     assert len(entries) == 3
     print(f"least separation {least:.1f} m")
-    check_neighbours_heard(planes)  # each executor heard the two others over Zenoh
+    check_neighbours_heard(planes)  # each heard over Zenoh the others that came within R

@@ -13,11 +13,14 @@ from __future__ import annotations
 import os
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 from neighbour_log import check_heard
 from px4_flight import OFFBOARD, Flight, entered, flight, inside_walls, summary
+
+from protocols.wire import cells
 
 LINK = Path(__file__).resolve().parents[1] / "data" / "real" / "px4-mc-link.json"
 SETTLE_S = 5.0  # PX4 seconds after crossing the entrance before the speed check starts
@@ -128,6 +131,31 @@ def test_one_real_px4_quad_flies_the_link(px4_firmware: Path, tmp_path: Path) ->
     summary("px4 quad", wall_s=round(time.monotonic() - t0, 1), **stats)
 
 
+def _in_range(tracks: list[dict[str, np.ndarray]], link: Any) -> dict[str, dict[str, bool]]:
+    """Which others each quad came within its neighbourhood radius R of (10 m inside it),
+    and whether they stayed there, while both flew the link in OFFBOARD (the cells an
+    executor subscribes to, issue 16: check_heard asks only for those)."""
+    radius_m = cells.neighbourhood_radius_m([link.r_star_m]) - 10.0
+    out: dict[str, dict[str, bool]] = {f"px4-{i}": {} for i in range(len(tracks))}
+    for i, a in enumerate(tracks):
+        for j, b in enumerate(tracks):
+            if i == j:
+                continue
+            flying = [entered(t["q"], link) & (t["mode"] == OFFBOARD) for t in (a, b)]
+            lo = max(float(a["wall"][flying[0]].min(initial=np.inf)),
+                     float(b["wall"][flying[1]].min(initial=np.inf)))  # fmt: skip
+            hi = min(float(a["wall"][-1]), float(b["wall"][-1]))
+            if not lo < hi:
+                continue
+            grid = np.arange(lo, hi, 0.05)
+            qa = np.stack([np.interp(grid, a["wall"], a["q"][:, k]) for k in range(3)], axis=1)
+            qb = np.stack([np.interp(grid, b["wall"], b["q"][:, k]) for k in range(3)], axis=1)
+            d = np.linalg.norm(qa - qb, axis=1)
+            if d.size and d.min() <= radius_m:
+                out[f"px4-{i}"][f"px4-{j}"] = bool(d.max() <= radius_m)
+    return out
+
+
 @pytest.mark.real_heavy  # make test-real (tests/real/conftest.py says why)
 @pytest.mark.timeout(300)
 def test_three_real_px4_quads_enter_20_s_apart(px4_firmware: Path, tmp_path: Path) -> None:
@@ -145,7 +173,7 @@ def test_three_real_px4_quads_enter_20_s_apart(px4_firmware: Path, tmp_path: Pat
         logs = {f"px4-{i}": (f.tmp / f"onboard{i}.log").read_text(errors="replace")
                 for i in sorted(f.onboards)}  # fmt: skip
         try:
-            check_heard(logs)
+            check_heard(logs, in_range=_in_range(tracks, f.link))
         except AssertionError as exc:
             failed.append(f"neighbours: {exc}")
         link = f.link
